@@ -1,0 +1,147 @@
+"""Collect the demonstration datasets of Sect. 5.2 with a scripted hierarchical expert.
+
+The expert fits the paper's generative model (Fig. 2): it takes HL decisions exactly where
+Algorithm 1 puts segment starts (episode start, tile change, H steps), its HL follows the
+shortest-path prior, and its LL is a controller that sees only what the learned LL policy sees
+(`common.ll_features`: state, sub-goal tile, 8 neighbour occupancies).
+
+    python collect_data.py --quality optimal           # -> optimal.npz, >= 99 % success
+    python collect_data.py --quality mediocre          # -> mediocre.npz, ~70 % success
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import tyro
+from tqdm import tqdm
+
+import common
+import env_pointmaze
+
+MEDIOCRE_RANDOM_HL = 0.42  # probability that the mediocre expert's HL picks a random direction
+
+
+@dataclass
+class Args:
+    quality: Literal["optimal", "mediocre"] = "optimal"
+    """optimal: HL follows the prior; mediocre: HL picks a random direction 42 % of the time"""
+    out: str | None = None
+    """where to write the dataset (default: QUALITY.npz)"""
+    rollouts_per_pair: int = 20
+    """rollouts for each of the 25 start/goal pairs of each of the 12 data layouts (setting 1)"""
+    seed: int = 0
+    """seed of the start states and of the mediocre expert's HL noise"""
+    batch: int = 500
+    """episodes stepped together in lockstep"""
+    eval_episodes: int = 10
+    """after collecting, evaluate the expert on this many episodes per layout in each setting
+    (0: skip)"""
+
+
+def controller(features: np.ndarray) -> np.ndarray:
+    """The expert LL: fly to the target tile centre at a capped speed, steering the heading.
+
+    Desired velocity towards the target (capped at 1.5 tiles/s), desired acceleration to reach
+    it, heading turned towards that acceleration (PD on the wrapped angle error), thrust = the
+    acceleration's projection on the heading.
+    """
+    cos_t, sin_t = features[:, 2], features[:, 3]
+    velocity, spin, to_target = features[:, 4:6], features[:, 6], features[:, 7:9]
+    desired_velocity = 2.0 * to_target
+    speed = np.linalg.norm(desired_velocity, axis=1, keepdims=True)
+    desired_velocity *= np.minimum(1.0, 1.5 / np.maximum(speed, 1e-6))
+    accel = 3.0 * (desired_velocity - velocity)
+    heading_error = env_pointmaze.wrap_angle(
+        np.arctan2(accel[:, 1], accel[:, 0]) - np.arctan2(sin_t, cos_t))
+    thrust = (accel[:, 0] * cos_t + accel[:, 1] * sin_t) / env_pointmaze.THRUST_GEAR
+    rotation = (40.0 * heading_error - 8.0 * spin) / env_pointmaze.ROTATION_GEAR
+    return np.clip(np.stack([thrust, rotation], axis=1), -1.0, 1.0)
+
+
+class PriorFollowingHL:
+    """The expert HL: the neighbour with the highest prior value (first of N, E, S, W on ties);
+    with probability `random_prob` a uniformly random direction instead."""
+
+    def __init__(self, random_prob: float, seed: int):
+        self.random_prob = random_prob
+        self.rng = np.random.default_rng(seed)
+
+    def __call__(self, z_input: np.ndarray) -> np.ndarray:
+        centre = common.CROP // 2
+        prior = z_input[:, 1]
+        neighbours = np.stack([prior[:, centre + di, centre + dj] for di, dj in common.DIRECTIONS],
+                              axis=1)
+        options = neighbours.argmax(axis=1)
+        noisy = self.rng.random(len(options)) < self.random_prob
+        options[noisy] = self.rng.integers(common.NUM_OPTIONS, size=int(noisy.sum()))
+        return options
+
+
+def expert(quality: str, seed: int) -> common.HierarchicalPolicy:
+    random_prob = MEDIOCRE_RANDOM_HL if quality == "mediocre" else 0.0
+    return common.HierarchicalPolicy(PriorFollowingHL(random_prob, seed), controller)
+
+
+def collect(args: Args) -> dict:
+    """Roll the expert out on every setting-1 pair `rollouts_per_pair` times; the dataset dict."""
+    episodes = [pair for pair in common.start_goal_pairs(1) for _ in range(args.rollouts_per_pair)]
+    policy = expert(args.quality, args.seed)
+    parts: dict = {k: [] for k in ("observations", "actions", "next_observations", "terminals",
+                                   "options")}
+    successes, layout_ids, goals = [], [], []
+    with tqdm(total=len(episodes), desc=f"collect {args.quality}", unit="ep") as bar:
+        for start in range(0, len(episodes), args.batch):
+            chunk = episodes[start:start + args.batch]
+            result = common.rollout(policy, chunk, seed=args.seed * 10**6 + start, record=True)
+            for key in parts:
+                parts[key].extend(result.transitions[key])
+            successes.extend(result.successes.tolist())
+            layout_ids.extend(lid for lid, _, _ in chunk)
+            goals.extend(g for _, _, g in chunk)
+            bar.update(len(chunk))
+            bar.set_postfix(success=f"{np.mean(successes):.3f}")
+    lengths = np.array([len(a) for a in parts["actions"]])
+    terminals = np.concatenate(parts["terminals"])
+    timeouts = np.zeros_like(terminals)
+    timeouts[np.cumsum(lengths)[~np.array(successes)] - 1] = True
+    layout_ids = np.array(layout_ids, dtype=np.int64)
+    return {
+        "observations": np.concatenate(parts["observations"]).astype(np.float32),
+        "actions": np.concatenate(parts["actions"]).astype(np.float32),
+        "next_observations": np.concatenate(parts["next_observations"]).astype(np.float32),
+        "rewards": np.where(terminals, 0.0, -1.0).astype(np.float32),
+        "terminals": terminals,
+        "timeouts": timeouts,
+        "episode_ids": np.repeat(np.arange(len(lengths)), lengths),
+        "goals": np.repeat(np.array(goals, dtype=np.int64), lengths, axis=0),
+        "layouts": common.layouts()[layout_ids],
+        "layout_ids": layout_ids,
+        "expert_options": np.concatenate(parts["options"]).astype(np.int64),
+        "meta": common.dataset_meta(quality=args.quality, seed=args.seed,
+                                    dt=env_pointmaze.TIMESTEP * env_pointmaze.FRAME_SKIP),
+    }
+
+
+def main(args: Args) -> None:
+    out = args.out or f"{args.quality}.npz"
+    t0 = time.time()
+    data = collect(args)
+    common.save_dataset(out, data)
+    seconds = time.time() - t0
+    success = data["terminals"].sum() / len(data["layout_ids"])
+    print(f"wrote {out}: {len(data['layout_ids'])} episodes, {len(data['actions'])} transitions, "
+          f"success rate {success:.3f}, {seconds:.1f} s")
+    if args.eval_episodes > 0:
+        results = common.evaluate_settings(expert(args.quality, args.seed + 1), args.eval_episodes,
+                                           seed=12345)
+        print("expert success rates: " + ", ".join(
+            f"setting {s}: {r['success_rate']:.3f}" for s, r in results.items()))
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))

@@ -1,0 +1,95 @@
+"""The Gymnasium env: API conformance, determinism, options, rewards, rendering."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import common
+import env_pointmaze
+
+
+def test_check_env():
+    check_env(env_pointmaze.PointMazeEnv(render_mode="rgb_array"), skip_render_check=False)
+
+
+def test_registered_with_time_limit():
+    env = gym.make("PointMazeNav-v0")
+    assert env.spec.max_episode_steps == 500
+    env.reset(seed=0, options={"layout": 0, "start": (1, 1), "goal": (23, 23)})
+    for t in range(500):
+        _, reward, terminated, truncated, _ = env.step(np.zeros(2, dtype=np.float32))
+        assert reward == -1.0 and not terminated
+    assert truncated and t == 499
+
+
+def test_unwrapped_exposes_mujoco():
+    env = gym.make("PointMazeNav-v0").unwrapped
+    assert env.frame_skip == 10 and env.dt == pytest.approx(0.1)
+    assert env.model.nu == 2 and env.data.qpos.shape == (3,)
+
+
+def test_seeded_envs_roll_out_identically():
+    a, b = env_pointmaze.PointMazeEnv(), env_pointmaze.PointMazeEnv()
+    oa, _ = a.reset(seed=7, options={"setting": 3})
+    ob, _ = b.reset(seed=7, options={"setting": 3})
+    actions = np.random.default_rng(0).uniform(-1, 1, size=(200, 2))
+    for action in actions:
+        assert np.array_equal(oa["state"], ob["state"]) and np.array_equal(oa["layout"], ob["layout"])
+        oa, *_ = a.step(action)
+        ob, *_ = b.step(action)
+    assert not np.array_equal(oa["state"], a.reset(seed=8, options={"setting": 3})[0]["state"])
+
+
+def test_reset_options_and_observation():
+    env = env_pointmaze.PointMazeEnv()
+    obs, info = env.reset(seed=0, options={"layout": 5, "start": (1, 1), "goal": (3, 1)})
+    assert common.tile_of(obs["state"][:2]) == (1, 1) == info["tile"]
+    assert obs["goal"].tolist() == [3, 1] and np.array_equal(obs["layout"], common.layouts()[5])
+    assert -np.pi < obs["state"][2] <= np.pi
+    pairs = set(common.start_goal_pairs(2))
+    for seed in range(5):
+        obs, _ = env.reset(seed=seed, options={"setting": 2})
+        lid = next(i for i, lay in enumerate(common.layouts()) if np.array_equal(lay, obs["layout"]))
+        assert (lid, common.tile_of(obs["state"][:2]), tuple(obs["goal"].tolist())) in pairs
+    own = np.ones((25, 25), dtype=int)
+    own[1:-1, 1:-1] = 0
+    obs, _ = env.reset(seed=0, options={"layout": own, "start": (12, 12), "goal": (12, 14)})
+    assert obs["layout"].sum() == 96
+    with pytest.raises(ValueError, match="start tile"):
+        env.reset(seed=0, options={"layout": 0, "start": (0, 0), "goal": (3, 1)})
+    with pytest.raises(ValueError, match="outer ring"):
+        env.reset(seed=0, options={"layout": np.zeros((25, 25)), "start": (1, 1), "goal": (3, 1)})
+
+
+def test_heading_thrust_and_goal_reward():
+    env = env_pointmaze.PointMazeEnv()
+    empty = np.ones((25, 25), dtype=int)
+    empty[1:-1, 1:-1] = 0
+    obs, _ = env.reset(seed=0, options={"layout": empty, "start": (12, 12), "goal": (15, 12)})
+    env.data.qpos[:] = [12.5, 12.5, 0.0]  # face East (+x)
+    for _ in range(30):
+        obs, reward, terminated, _, info = env.step(np.array([1.0, 0.0]))
+        if terminated:
+            break
+    assert terminated and reward == 0.0 and info["is_success"] and info["tile"] == (15, 12)
+    assert abs(obs["state"][1] - 12.5) < 1e-6  # thrust acts along the heading only
+
+
+def test_theta_is_wrapped():
+    env = env_pointmaze.PointMazeEnv()
+    env.reset(seed=0)
+    for _ in range(100):
+        obs, *_ = env.step(np.array([0.0, 1.0]))
+        assert -np.pi < obs["state"][2] <= np.pi
+    assert abs(env.data.qpos[2]) > np.pi  # the hinge itself is unbounded
+
+
+def test_render_top_down():
+    env = env_pointmaze.PointMazeEnv(render_mode="rgb_array")
+    env.reset(seed=0, options={"layout": 0, "start": (1, 1), "goal": (23, 23)})
+    image = env.render()
+    assert image.shape == (500, 500, 3) and image.dtype == np.uint8
+    assert tuple(image[10, 470]) == (60, 180, 75)  # goal (23, 23): top right, north up
+    assert tuple(image[490, 250]) == (70, 70, 80)  # bottom wall ring
+    assert (image[460:500, 20:40] == (200, 40, 40)).all(axis=-1).any()  # the agent in (1, 1)

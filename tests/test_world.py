@@ -1,0 +1,128 @@
+"""Layouts, pairs, tiles, the prior plan and Algorithm 1."""
+
+import numpy as np
+import pytest
+
+import common
+
+
+def test_layouts_shape_ring_connected_deterministic():
+    layouts = common.layouts()
+    assert layouts.shape == (24, 25, 25) and layouts.dtype == bool
+    assert layouts[:, [0, -1], :].all() and layouts[:, :, [0, -1]].all()
+    for layout in layouts:
+        assert common.is_connected(layout)
+        assert 0.2 < layout[1:-1, 1:-1].mean() < 0.35
+    assert len({layout.tobytes() for layout in layouts}) == 24
+    rng = np.random.default_rng(20230918)
+    assert np.array_equal(common._random_layout(rng), layouts[0])
+
+
+def _bellman_ford_prior(layout, goal):
+    """Independent reference: synchronous value iteration V(z) = max_neighbour V - 1."""
+    value = np.full(layout.shape, -np.inf)
+    value[goal] = 0.0
+    for _ in range(layout.size):
+        padded = np.pad(value, 1, constant_values=-np.inf)
+        best = np.max([padded[2:, 1:-1], padded[:-2, 1:-1], padded[1:-1, 2:], padded[1:-1, :-2]],
+                      axis=0)
+        new = np.where(layout, -np.inf, np.maximum(value, best - 1))
+        new[goal] = 0.0
+        if np.array_equal(new, value):
+            break
+        value = new
+    return value
+
+
+@pytest.mark.parametrize("layout_id", range(24))
+def test_value_prior_matches_value_iteration(layout_id):
+    layout = common.layouts()[layout_id]
+    goal = tuple(np.argwhere(~layout)[layout_id * 7 % (~layout).sum()])
+    prior = common.value_prior(layout_id, goal)
+    reference = _bellman_ford_prior(layout, goal)
+    reachable = np.isfinite(reference)
+    assert np.array_equal(prior[reachable], reference[reachable])
+    assert prior[goal] == 0
+    assert (prior[~reachable] < prior[reachable].min()).all()
+
+
+def test_value_prior_unreachable_tiles_get_the_floor():
+    layout = np.ones((25, 25), dtype=bool)
+    layout[1:4, 1:4] = False
+    layout[10, 10] = False  # an enclosed free tile
+    prior = common.value_prior(layout, (1, 1))
+    assert prior[3, 3] == -4 and prior[1, 2] == -1
+    assert prior[10, 10] == prior[0, 0] < prior[3, 3]
+
+
+def test_tiles_and_directions():
+    assert common.tile_of((3.99, 0.01)) == (3, 0)
+    assert np.allclose(common.tile_center((3, 0)), (3.5, 0.5))
+    assert common.tile_of(common.tile_center((7, 11))) == (7, 11)
+    assert common.DIRECTIONS.tolist() == [[0, 1], [1, 0], [0, -1], [-1, 0]]  # N=+y E=+x S W
+
+
+def test_start_goal_pairs():
+    layouts = common.layouts()
+    s1, s2, s3 = (common.start_goal_pairs(s) for s in (1, 2, 3))
+    assert len(s1) == 300 and len(s3) == 600
+    assert {lid for lid, _, _ in s1} == set(range(12)) == {lid for lid, _, _ in s2}
+    assert {lid for lid, _, _ in s3} == set(range(12, 24))
+    assert not set(s1) & set(s2)
+    for lid, start, goal in s1 + s3 + s2[::50]:
+        d = common.bfs_distances(layouts[lid], goal)[start]
+        assert common.PAIR_DISTANCE[0] <= d <= common.PAIR_DISTANCE[1]
+    for lid in range(12):  # setting 2 reuses the start and goal tiles of setting 1
+        tiles = {t for l, s, g in s1 if l == lid for t in (s, g)}
+        pairs2 = [(s, g) for l, s, g in s2 if l == lid]
+        assert {t for p in pairs2 for t in p} <= tiles
+        starts1 = {s for l, s, g in s1 if l == lid}
+        assert any(g in starts1 for _, g in pairs2)  # a former start tile is now a goal
+
+
+def test_evaluation_episodes():
+    episodes = common.evaluation_episodes(3, per_layout=10, seed=1)
+    assert len(episodes) == 120
+    assert all(e in set(common.start_goal_pairs(3)) for e in episodes)
+    assert episodes == common.evaluation_episodes(3, per_layout=10, seed=1)
+    assert episodes != common.evaluation_episodes(3, per_layout=10, seed=2)
+
+
+def _segments(tiles, ends, horizon=3):
+    return common.hl_segments(np.array(tiles), np.array(ends, dtype=bool), horizon).tolist()
+
+
+def test_hl_segments_tile_change():
+    # the step whose tile differs from the segment's first tile starts the next segment
+    tiles = [(1, 1), (1, 1), (1, 2), (1, 2), (2, 2)]
+    assert _segments(tiles, [0, 0, 0, 0, 1]) == [0, 2, 4]
+
+
+def test_hl_segments_compares_with_the_segment_start_tile():
+    # back in the start tile after leaving it: the leaving step started a segment, so the return
+    # step differs from *that* segment's tile and starts another
+    tiles = [(1, 1), (1, 2), (1, 1)]
+    assert _segments(tiles, [0, 0, 1], horizon=10) == [0, 1, 2]
+
+
+def test_hl_segments_horizon():
+    tiles = [(1, 1)] * 7
+    assert _segments(tiles, [0] * 6 + [1], horizon=3) == [0, 3, 6]
+
+
+def test_hl_segments_episode_boundary_without_tile_change():
+    # episode 0 ends at t=1 (time limit) and episode 1 starts in the same tile
+    tiles = [(1, 1), (1, 1), (1, 1), (1, 1)]
+    assert _segments(tiles, [0, 1, 0, 1]) == [0, 2]
+
+
+def test_hl_segments_episode_boundary_with_tile_change():
+    tiles = [(1, 1), (1, 1), (5, 5), (5, 5), (5, 6)]
+    assert _segments(tiles, [0, 1, 0, 0, 1]) == [0, 2, 4]
+
+
+def test_hl_segments_all_rules_together():
+    tiles = [(1, 1)] * 4 + [(1, 2)] + [(3, 3)] * 2
+    ends = [0, 0, 0, 0, 1, 0, 1]
+    # horizon at 3, tile change at 4 (which also ends episode 0), episode start at 5
+    assert _segments(tiles, ends) == [0, 3, 4, 5]
