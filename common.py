@@ -13,6 +13,7 @@ from __future__ import annotations
 import functools
 import json
 import os
+import sys
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -241,34 +242,40 @@ class EpisodeMaps:
         prior = np.pad(priors, ((0, 0), (PAD, PAD), (PAD, PAD)), constant_values=-(GRID**2))
         return cls(walls.astype(np.float32), prior.astype(np.float32))
 
-    def take(self, index: np.ndarray) -> "EpisodeMaps":
-        return EpisodeMaps(self.walls[index], self.prior[index])
+
+def _rows(maps: EpisodeMaps, episodes) -> np.ndarray:
+    """Episode index of each batch row: `episodes`, or one episode per row when None."""
+    return np.arange(len(maps.walls)) if episodes is None else np.asarray(episodes)
 
 
-def _crops(maps: np.ndarray, tiles: np.ndarray, size: int) -> np.ndarray:
-    """(B, size, size) windows of padded maps (B, 31, 31) centred on each tile."""
+def _crops(padded: np.ndarray, tiles: np.ndarray, size: int, episodes: np.ndarray) -> np.ndarray:
+    """(B, size, size) windows of padded maps (E, 31, 31) centred on each tile."""
     offsets = np.arange(size) - size // 2 + PAD
     rows = tiles[:, 0, None, None] + offsets[None, :, None]
     cols = tiles[:, 1, None, None] + offsets[None, None, :]
-    return maps[np.arange(len(tiles))[:, None, None], rows, cols]
+    return padded[episodes[:, None, None], rows, cols]
 
 
-def vrn_input(states: np.ndarray, maps: EpisodeMaps) -> np.ndarray:
+def vrn_input(states: np.ndarray, maps: EpisodeMaps, episodes=None) -> np.ndarray:
     """z^I (B, 6, 7, 7): layout crop, prior crop, theta, xdot, ydot, thetadot broadcast (Sect. 5.1).
 
-    The prior crop is relative to the agent's tile and clipped to [-PRIOR_CLIP, PRIOR_CLIP], so
-    that a plan reads alike wherever the goal is; walls and off-map tiles get -PRIOR_CLIP.
+    Row b uses the maps of episode `episodes[b]` (default: episode b). The prior crop is relative
+    to the agent's tile and clipped to [-PRIOR_CLIP, PRIOR_CLIP], so that a plan reads alike
+    wherever the goal is; walls and off-map tiles get -PRIOR_CLIP.
     """
     states = np.asarray(states, dtype=np.float32)
+    episodes = _rows(maps, episodes)
     tiles = tiles_of(states[:, :2])
-    centre = maps.prior[np.arange(len(tiles)), tiles[:, 0] + PAD, tiles[:, 1] + PAD]
-    prior = np.clip(_crops(maps.prior, tiles, CROP) - centre[:, None, None], -PRIOR_CLIP, PRIOR_CLIP)
+    centre = maps.prior[episodes, tiles[:, 0] + PAD, tiles[:, 1] + PAD]
+    prior = np.clip(_crops(maps.prior, tiles, CROP, episodes) - centre[:, None, None],
+                    -PRIOR_CLIP, PRIOR_CLIP)
     broadcast = np.broadcast_to(states[:, 2:, None, None], (len(states), 4, CROP, CROP))
-    return np.concatenate([_crops(maps.walls, tiles, CROP)[:, None], prior[:, None], broadcast],
-                          axis=1).astype(np.float32)
+    walls = _crops(maps.walls, tiles, CROP, episodes)
+    return np.concatenate([walls[:, None], prior[:, None], broadcast], axis=1).astype(np.float32)
 
 
-def ll_features(states: np.ndarray, target_tiles: np.ndarray, maps: EpisodeMaps) -> np.ndarray:
+def ll_features(states: np.ndarray, target_tiles: np.ndarray, maps: EpisodeMaps,
+                episodes=None) -> np.ndarray:
     """The MLP input (B, 17) for a target tile: the LL sub-goal z_sg, or the goal for flat policies.
 
     [offset of the agent from its tile centre (2), cos theta, sin theta, xdot, ydot, thetadot,
@@ -276,12 +283,13 @@ def ll_features(states: np.ndarray, target_tiles: np.ndarray, maps: EpisodeMaps)
     Positions enter only relative to tiles, so the features do not depend on where the maze is.
     """
     states = np.asarray(states, dtype=np.float32)
+    episodes = _rows(maps, episodes)
     tiles = tiles_of(states[:, :2])
     offset = states[:, :2] - (tiles + 0.5)
     target = (np.asarray(target_tiles) + 0.5) - states[:, :2]
     rows = tiles[:, 0, None] + NEIGHBOURS_8[None, :, 0] + PAD
     cols = tiles[:, 1, None] + NEIGHBOURS_8[None, :, 1] + PAD
-    occupancy = maps.walls[np.arange(len(tiles))[:, None], rows, cols]
+    occupancy = maps.walls[episodes[:, None], rows, cols]
     theta = states[:, 2:3]
     return np.concatenate([offset, np.cos(theta), np.sin(theta), states[:, 3:6], target, occupancy],
                           axis=1).astype(np.float32)
@@ -329,7 +337,8 @@ class HierarchicalPolicy(Policy):
         tiles = tiles_of(states[:, :2])
         new = (tiles != self.segment_tiles).any(axis=1) | (self.segment_steps >= self.horizon)
         if new.any():
-            self.options[new] = self.choose_options(vrn_input(states[new], self.maps.take(new)))
+            rows = np.flatnonzero(new)
+            self.options[rows] = self.choose_options(vrn_input(states[rows], self.maps, rows))
             self.segment_tiles[new] = tiles[new]
             self.segment_steps[new] = 0
         self.segment_steps += 1
@@ -500,3 +509,528 @@ def load_dataset(path: str) -> dict:
     if not (0 <= data["expert_options"]).all() or not (data["expert_options"] < NUM_OPTIONS).all():
         fail(f"expert_options must lie in 0..{NUM_OPTIONS - 1}")
     return data
+
+
+def load_dataset_or_exit(path: str) -> dict:
+    """load_dataset for a CLI: any problem is one line on stderr and exit status 2."""
+    try:
+        return load_dataset(path)
+    except ValueError as error:
+        exit_with_error(str(error))
+
+
+def exit_with_error(message: str) -> None:
+    """End a CLI with a one-line error on stderr and exit status 2 (bad input), no traceback."""
+    print(f"error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def episode_goals(data: dict) -> np.ndarray:
+    """The goal tile of each episode (E, 2) of a loaded dataset."""
+    first = np.flatnonzero(np.append(True, data["episode_ids"][1:] != data["episode_ids"][:-1]))
+    return data["goals"][first]
+
+
+def dataset_maps(data: dict) -> EpisodeMaps:
+    """The padded wall and prior maps of every episode of a loaded dataset."""
+    return EpisodeMaps.build(data["layouts"], episode_goals(data))
+
+
+# ----------------------------------------------------------------------------------------------
+# Networks whose checkpoints pass between scripts (Sect. 3.3, 5.1, 5.3; README: Architecture)
+# ----------------------------------------------------------------------------------------------
+
+HIDDEN = 256  # width of the two hidden layers of every MLP
+VRN_CHANNELS = 32  # hidden channels of the VRN's 3x3 convolutions
+VRN_LAYERS = 3  # 3x3 convolution layers of the VRN trunk (receptive field = the 7 x 7 crop)
+LOG_STD_RANGE = (-5.0, 2.0)
+CENTRE = CROP // 2
+READOUT = [(CENTRE + di, CENTRE + dj) for di, dj in DIRECTIONS]  # N, E, S, W neighbour cells
+
+
+def mlp(in_dim: int, out_dim: int, hidden: int = HIDDEN) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(in_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
+                         nn.Linear(hidden, out_dim))
+
+
+def gaussian_log_prob(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor):
+    """log N(a; mean, diag(exp(log_std))^2), summed over the action dimensions."""
+    z = (actions - mean) * torch.exp(-log_std)
+    return (-0.5 * z.pow(2) - log_std - 0.5 * np.log(2 * np.pi)).sum(-1)
+
+
+class Network(nn.Module):
+    """A module that remembers its constructor arguments, so that a checkpoint can rebuild it."""
+
+    def __init__(self, **spec):
+        super().__init__()
+        self.spec = {"type": type(self).__name__, **spec}
+
+    def entry(self) -> dict:
+        """What a checkpoint stores of this network."""
+        return {"spec": self.spec, "state_dict": {k: v.cpu() for k, v in self.state_dict().items()}}
+
+
+class GaussianMLP(Network):
+    """The LL policy pi(a | s, z_sg) and the flat BC policy: a plain Gaussian over the actions.
+
+    Mean and log standard deviation from an MLP over `ll_features`; the dataset's actions are
+    clipped to [-1, 1] and modelled without squashing; acting takes the clipped mean.
+    """
+
+    uses_vrn_input = False
+
+    def __init__(self, in_dim: int = FEATURE_DIM, hidden: int = HIDDEN):
+        super().__init__(in_dim=in_dim, hidden=hidden)
+        self.body = mlp(in_dim, 4, hidden)
+
+    def forward(self, features, z=None):
+        mean, log_std = self.body(features).chunk(2, dim=-1)
+        return mean, log_std.clamp(*LOG_STD_RANGE)
+
+    def log_prob(self, actions, features, z=None):
+        return gaussian_log_prob(*self(features, z), actions)
+
+    def mean_action(self, features, z=None):
+        return self(features, z)[0]
+
+
+class VRN(Network):
+    """The Value Refinement Network (Sect. 3.3): z^I (B, 6, 7, 7) -> a refined 7 x 7 value map.
+
+    3x3 convolutions (same padding) give a correction that is added to the prior crop (residual
+    refinement); the values at the centre's N/E/S/W neighbours are the 4 HL action scores:
+    softmax = the Soft-VRN policy omega(o | z^I), the scores themselves = Q(z^I, o) in stage 2.
+    """
+
+    def __init__(self, channels: int = VRN_CHANNELS, layers: int = VRN_LAYERS):
+        super().__init__(channels=channels, layers=layers)
+        convs = [nn.Conv2d(6, channels, 3, padding=1), nn.ReLU()]
+        for _ in range(layers - 1):
+            convs += [nn.Conv2d(channels, channels, 3, padding=1), nn.ReLU()]
+        self.trunk = nn.Sequential(*convs)
+        self.correction = nn.Conv2d(channels, 1, 1)
+
+    def forward(self, z):
+        return z[:, 1] + self.correction(self.trunk(z))[:, 0]
+
+    def scores(self, z):
+        return readout(self(z))
+
+
+def readout(value_map: torch.Tensor) -> torch.Tensor:
+    """(B, 7, 7) value maps -> (B, 4) values of the centre's N, E, S, W neighbours."""
+    rows, cols = zip(*READOUT)
+    return value_map[:, list(rows), list(cols)]
+
+
+class BCVRN(Network):
+    """BC-VRN (Sect. 5.3): the VRN trunk, its features flattened into a fully-connected head as
+    wide as the LL MLP, a linear output of the Gaussian's means and log standard deviations.
+
+    The head also receives `ll_features` (towards the goal tile): z^I has no position within the
+    tile, which the controller needs near walls (a deviation, README: Architecture).
+    """
+
+    uses_vrn_input = True
+
+    def __init__(self, channels: int = VRN_CHANNELS, layers: int = VRN_LAYERS,
+                 hidden: int = HIDDEN):
+        super().__init__(channels=channels, layers=layers, hidden=hidden)
+        self.vrn = VRN(channels, layers)
+        self.head = mlp(channels * CROP * CROP + FEATURE_DIM, 4, hidden)
+
+    def forward(self, features, z):
+        trunk = self.vrn.trunk(z).flatten(1)
+        mean, log_std = self.head(torch.cat([trunk, features], dim=1)).chunk(2, dim=-1)
+        return mean, log_std.clamp(*LOG_STD_RANGE)
+
+    log_prob = GaussianMLP.log_prob
+    mean_action = GaussianMLP.mean_action
+
+
+class DeterministicMLP(Network):
+    """The TD3+BC actor: tanh(MLP(normalised features)); the normalisation statistics are
+    buffers, so they travel in the checkpoint."""
+
+    uses_vrn_input = False
+
+    def __init__(self, in_dim: int = FEATURE_DIM, hidden: int = HIDDEN):
+        super().__init__(in_dim=in_dim, hidden=hidden)
+        self.body = mlp(in_dim, 2, hidden)
+        self.register_buffer("feature_mean", torch.zeros(in_dim))
+        self.register_buffer("feature_std", torch.ones(in_dim))
+
+    def forward(self, features, z=None):
+        return torch.tanh(self.body((features - self.feature_mean) / self.feature_std))
+
+    mean_action = forward
+
+
+NETWORKS = {cls.__name__: cls for cls in (GaussianMLP, VRN, BCVRN, DeterministicMLP)}
+
+
+def build_network(entry: dict) -> Network:
+    """Rebuild a network from its checkpoint entry (`Network.entry()`)."""
+    spec = dict(entry["spec"])
+    net = NETWORKS[spec.pop("type")](**spec)
+    net.load_state_dict(entry["state_dict"])
+    return net.eval()
+
+
+# ----------------------------------------------------------------------------------------------
+# Batch-constrained action selection (Sect. 4.4, Eq. 10-11, 14)
+# ----------------------------------------------------------------------------------------------
+
+BCQ_THRESHOLD = 0.3  # tau_BCQ
+
+
+def bcq_allowed(imitation_logits: torch.Tensor, threshold: float = BCQ_THRESHOLD) -> torch.Tensor:
+    """Eq. (11): o is allowed where omega(o | z) / max_o' omega(o' | z) >= tau_BCQ."""
+    log_probs = torch.log_softmax(imitation_logits, dim=-1)
+    return log_probs - log_probs.max(dim=-1, keepdim=True).values >= np.log(threshold)
+
+
+def constrained_argmax(q_values: torch.Tensor, allowed: torch.Tensor) -> torch.Tensor:
+    """Eq. (10), (14): the allowed action with the largest Q."""
+    return q_values.masked_fill(~allowed, -1e9).argmax(dim=-1)
+
+
+# ----------------------------------------------------------------------------------------------
+# Policies from networks, checkpoints
+# ----------------------------------------------------------------------------------------------
+
+
+def _device(net: nn.Module) -> torch.device:
+    return next(net.parameters()).device
+
+
+class FlatPolicy(Policy):
+    """A flat policy a = net(ll_features towards the goal[, z^I]), deterministic (the mean)."""
+
+    def __init__(self, net: Network):
+        self.net = net
+
+    def act(self, obs: dict) -> np.ndarray:
+        device = _device(self.net)
+        features = torch.as_tensor(ll_features(obs["state"], obs["goal"], self.maps), device=device)
+        z = (torch.as_tensor(vrn_input(obs["state"], self.maps), device=device)
+             if self.net.uses_vrn_input else None)
+        with torch.no_grad():
+            return self.net.mean_action(features, z).cpu().numpy()
+
+
+def hierarchical_policy(hl: VRN, ll: GaussianMLP, imitation: VRN | None = None,
+                        threshold: float = BCQ_THRESHOLD) -> HierarchicalPolicy:
+    """The Sect. 3.2 policy: HL = argmax of the VRN scores (constrained by an imitation model's
+    Eq. (11) mask when given), LL = the mean of pi(a | s, z_sg)."""
+    def choose_options(z: np.ndarray) -> np.ndarray:
+        z = torch.as_tensor(z, device=_device(hl))
+        with torch.no_grad():
+            scores = hl.scores(z)
+            if imitation is None:
+                return scores.argmax(dim=-1).cpu().numpy()
+            return constrained_argmax(scores, bcq_allowed(imitation.scores(z), threshold)).cpu().numpy()
+
+    def low_level(features: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return ll.mean_action(torch.as_tensor(features, device=_device(ll))).cpu().numpy()
+
+    return HierarchicalPolicy(choose_options, low_level)
+
+
+CHECKPOINT_FORMAT = "horible-vrn/1"
+
+
+def flat_entry(net: Network) -> dict:
+    return {"kind": "flat", "net": net.entry()}
+
+
+def hierarchical_entry(hl: VRN, ll: GaussianMLP, imitation: VRN | None = None,
+                       threshold: float = BCQ_THRESHOLD) -> dict:
+    return {"kind": "hierarchical", "hl": hl.entry(), "ll": ll.entry(),
+            "imitation": None if imitation is None else imitation.entry(), "threshold": threshold}
+
+
+def policy_from_entry(entry: dict) -> Policy:
+    if entry["kind"] == "flat":
+        return FlatPolicy(build_network(entry["net"]))
+    imitation = entry["imitation"] and build_network(entry["imitation"])
+    return hierarchical_policy(build_network(entry["hl"]), build_network(entry["ll"]), imitation,
+                               entry["threshold"])
+
+
+def save_checkpoint(path: str, algorithm: str, args, policy_entry: dict, **extra) -> None:
+    """Write a checkpoint atomically: weights, Args and what is needed to act."""
+    from dataclasses import asdict
+    checkpoint = {"format": CHECKPOINT_FORMAT, "algorithm": algorithm, "args": asdict(args),
+                  "policy": policy_entry, **extra}
+    tmp = f"{path}.tmp{os.getpid()}"
+    torch.save(checkpoint, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: str, algorithms=None) -> dict:
+    """Load a checkpoint; a missing, corrupted or wrong-kind file raises one ValueError."""
+    if not os.path.isfile(path):
+        raise ValueError(f"{path}: no such file")
+    try:
+        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # torch raises many kinds for a file that is not a checkpoint
+        raise ValueError(f"{path}: not a readable checkpoint ({type(error).__name__})") from None
+    if not isinstance(checkpoint, dict) or checkpoint.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path}: not a {CHECKPOINT_FORMAT} checkpoint")
+    if algorithms is not None and checkpoint["algorithm"] not in algorithms:
+        raise ValueError(f"{path}: a '{checkpoint['algorithm']}' checkpoint, expected one of "
+                         f"{sorted(algorithms)}")
+    try:
+        policy_from_entry(checkpoint["policy"])
+    except (KeyError, TypeError, RuntimeError) as error:
+        raise ValueError(f"{path}: corrupted policy ({type(error).__name__}: {error})") from None
+    return checkpoint
+
+
+def load_policy(path: str) -> Policy:
+    """Any script's checkpoint -> a policy that `evaluate` runs."""
+    return policy_from_entry(load_checkpoint(path)["policy"])
+
+
+def load_checkpoint_or_exit(path: str, algorithms=None) -> dict:
+    try:
+        return load_checkpoint(path, algorithms)
+    except ValueError as error:
+        exit_with_error(str(error))
+
+
+# ----------------------------------------------------------------------------------------------
+# HL dataset pre-processing (Sect. 4.2, Eq. 5-6) and the option posterior (Eq. 4)
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass
+class HLData:
+    """Stage 0 of Alg. 2: the dataset as S HL segments (tuples D_{h_i}).
+
+    Segment i covers transitions [h_i, h_{i+1}); its next HL input z^I_{h_{i+1}} is built from the
+    `next_observation` of its last step, which is the next segment's first observation within an
+    episode and the episode's final state for its last segment.
+    """
+
+    steps: np.ndarray  # (S, H) transition indices of the segment, padded with its last index
+    mask: np.ndarray  # (S, H) bool, True for the segment's real steps
+    episodes: np.ndarray  # (S,) episode of each segment
+    start_states: np.ndarray  # (S, 6) s_{h_i}
+    end_states: np.ndarray  # (S, 6) s_{h_{i+1}}
+    start_tiles: np.ndarray  # (S, 2) z_{h_i}
+    rewards: np.ndarray  # (S,) r^Z, Eq. (5)
+    discounts: np.ndarray  # (S,) gamma^Z = gamma^(h_{i+1} - h_i), Eq. (5)
+    dones: np.ndarray  # (S,) 1 only where the segment ends at the goal (a time limit bootstraps)
+    labels: np.ndarray  # (S,) heuristic HL labels o-bar (Sect. 5.3), see heuristic_labels
+    expert_options: np.ndarray  # (S,) the expert's HL action: diagnostics only, never trained on
+    maps: EpisodeMaps
+    observations: np.ndarray  # (N, 6) and actions (N, 2) of the dataset, indexed by `steps`
+    actions: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.episodes)
+
+    def z_start(self, index: np.ndarray) -> np.ndarray:
+        return vrn_input(self.start_states[index], self.maps, self.episodes[index])
+
+    def z_end(self, index: np.ndarray) -> np.ndarray:
+        return vrn_input(self.end_states[index], self.maps, self.episodes[index])
+
+    def ll_inputs(self, index: np.ndarray):
+        """LL features under every option (B, O, H, 17), the actions (B, H, 2) and mask (B, H)."""
+        steps = self.steps[index]
+        b, h = steps.shape
+        subgoals = self.start_tiles[index][:, None, :] + DIRECTIONS[None]  # (B, O, 2)
+        states = np.broadcast_to(self.observations[steps][:, None], (b, NUM_OPTIONS, h, 6))
+        targets = np.broadcast_to(subgoals[:, :, None], (b, NUM_OPTIONS, h, 2))
+        episodes = np.broadcast_to(self.episodes[index][:, None, None], (b, NUM_OPTIONS, h))
+        features = ll_features(states.reshape(-1, 6), targets.reshape(-1, 2), self.maps,
+                               episodes.reshape(-1))
+        return (features.reshape(b, NUM_OPTIONS, h, FEATURE_DIM), self.actions[steps],
+                self.mask[index])
+
+
+def heuristic_labels(start_tiles, end_tiles, episodes, start_priors) -> np.ndarray:
+    """o-bar of Sect. 5.3: the direction of the tile change from z_{h_i} to z_{h_{i+1}}.
+
+    A segment without a tile change (H ran out, or the episode ended in the same tile) gets the
+    direction of the next tile change in its episode (the expert was still turning towards it);
+    with none left, the best neighbour of the prior. `start_priors` (S, 4): prior values of the
+    start tile's N, E, S, W neighbours.
+    """
+    change = end_tiles - start_tiles
+    changed = (change != 0).any(axis=1)
+    labels = np.where(changed, (change @ DIRECTIONS.T).argmax(axis=1), -1)
+    following = -1
+    for i in range(len(labels) - 1, -1, -1):  # carry the next change back within each episode
+        if i + 1 < len(labels) and episodes[i + 1] != episodes[i]:
+            following = -1
+        if labels[i] >= 0:
+            following = labels[i]
+        else:
+            labels[i] = following
+    return np.where(labels >= 0, labels, start_priors.argmax(axis=1))
+
+
+def hl_dataset(data: dict, gamma: float = 0.99, horizon: int = H) -> HLData:
+    """Alg. 2, stage 0 (Sect. 4.2): segments (Alg. 1), z^I at both ends, r^Z, gamma^Z, d."""
+    observations, next_observations = data["observations"], data["next_observations"]
+    ends = data["terminals"] | data["timeouts"]
+    starts = hl_segments(tiles_of(observations[:, :2]), ends, horizon)
+    bounds = np.append(starts, len(observations))
+    lengths = np.diff(bounds)
+    offsets = np.arange(horizon)
+    mask = offsets[None] < lengths[:, None]
+    steps = starts[:, None] + np.minimum(offsets[None], lengths[:, None] - 1)
+    last = bounds[1:] - 1
+    discount_powers = np.where(mask, gamma ** offsets[None], 0.0)
+    episodes = data["episode_ids"][starts]
+    maps = dataset_maps(data)
+    start_tiles = tiles_of(observations[starts, :2])
+    end_states = next_observations[last]
+    z_start = vrn_input(observations[starts], maps, episodes)
+    return HLData(
+        steps=steps, mask=mask, episodes=episodes, start_states=observations[starts],
+        end_states=end_states, start_tiles=start_tiles,
+        rewards=(discount_powers * data["rewards"][steps]).sum(axis=1).astype(np.float32),
+        discounts=(gamma ** lengths).astype(np.float32),
+        dones=data["terminals"][last].astype(np.float32),
+        labels=heuristic_labels(start_tiles, tiles_of(end_states[:, :2]), episodes,
+                                readout(torch.as_tensor(z_start[:, 1])).numpy()),
+        expert_options=data["expert_options"][starts], maps=maps, observations=observations,
+        actions=data["actions"])
+
+
+def option_posterior(log_omega: torch.Tensor, log_pi: torch.Tensor, mask: torch.Tensor):
+    """Eq. (4) in log space: p(o | D_{h_i}) proportional to omega(o | z) prod_t pi(a_t | s_t, o).
+
+    log_omega (B, O), log_pi (B, O, L) per-step LL log-likelihoods, mask (B, L) real steps.
+    Padded steps contribute 0; a fully masked row returns exp(log_omega).
+    """
+    log_likelihood = torch.where(mask[:, None, :], log_pi, torch.zeros_like(log_pi)).sum(-1)
+    return torch.softmax(log_omega + log_likelihood, dim=-1)
+
+
+def best_permutation_accuracy(predicted: np.ndarray, target: np.ndarray) -> tuple[float, tuple]:
+    """Accuracy of predicted options against targets, maximised over permutations of the options
+    (stage 1 without init may assign behaviours to options in any order, Fig. 3b)."""
+    import itertools
+    best = (-1.0, ())
+    for perm in itertools.permutations(range(NUM_OPTIONS)):
+        best = max(best, (float((np.array(perm)[predicted] == target).mean()), perm))
+    return best
+
+
+# ----------------------------------------------------------------------------------------------
+# What every training script shares: arguments, seeding, evaluation bookkeeping, outputs
+# ----------------------------------------------------------------------------------------------
+
+EVAL_SEED = 10**6  # evaluation episodes are seeded apart from training: EVAL_SEED + 1000 * seed
+
+
+@dataclass
+class TrainArgs:
+    dataset: str = "optimal.npz"
+    """the dataset to learn from (collect_data.py writes one)"""
+    iterations: int = 10000
+    """gradient steps"""
+    batch_size: int = 256
+    """samples per gradient step"""
+    seed: int = 0
+    """seed of the network initialisation and of the batches"""
+    cuda: bool = False
+    """train on the GPU (evaluation rollouts run on the CPU either way)"""
+    eval_every: int = 2500
+    """evaluate in the three settings every this many iterations (and at the end)"""
+    eval_episodes: int = 10
+    """evaluation episodes per layout in each setting (12 layouts: 120 per setting)"""
+    out: str | None = None
+    """run folder for checkpoint.pt and results.json (default: runs/ALGORITHM-DATASET-sSEED)"""
+    eval_only: bool = False
+    """only evaluate --checkpoint in the three settings and print the success rates"""
+    checkpoint: str | None = None
+    """the checkpoint that --eval-only evaluates"""
+
+
+def seed_everything(seed: int) -> None:
+    import random
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def train_device(args: TrainArgs) -> torch.device:
+    if args.cuda and not torch.cuda.is_available():
+        exit_with_error("--cuda given but no CUDA device is available")
+    return torch.device("cuda" if args.cuda else "cpu")
+
+
+def eval_policy_settings(policy: Policy, args: TrainArgs) -> dict:
+    """{setting: success rate} of deterministic `policy` in settings 1-3 (Sect. 5.4)."""
+    results = evaluate_settings(policy, args.eval_episodes, EVAL_SEED + 1000 * args.seed)
+    return {s: r["success_rate"] for s, r in results.items()}
+
+
+def eval_only(args: TrainArgs, algorithms) -> None:
+    """--eval-only: evaluate a checkpoint of one of `algorithms` and print its success rates."""
+    if args.checkpoint is None:
+        exit_with_error("--eval-only needs --checkpoint PATH")
+    checkpoint = load_checkpoint_or_exit(args.checkpoint, algorithms)
+    rates = eval_policy_settings(policy_from_entry(checkpoint["policy"]), args)
+    print(json.dumps({"checkpoint": args.checkpoint, "success_rate": rates}))
+
+
+class Run:
+    """Bookkeeping of one training run: run folder, TensorBoard when installed, evaluations
+    (best and last success rate per setting), `checkpoint.pt` and `results.json`."""
+
+    def __init__(self, algorithm: str, args: TrainArgs):
+        self.algorithm, self.args, self.start = algorithm, args, time.time()
+        stem = os.path.splitext(os.path.basename(args.dataset))[0]
+        self.out = args.out or os.path.join("runs", f"{algorithm}-{stem}-s{args.seed}")
+        os.makedirs(self.out, exist_ok=True)
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+            self.writer = SummaryWriter(self.out)
+        except ImportError:
+            self.writer = None
+        self.curve: list = []
+
+    def log(self, iteration: int, scalars: dict) -> None:
+        if self.writer is not None:
+            for tag, value in scalars.items():
+                self.writer.add_scalar(tag, value, iteration)
+
+    def evaluate(self, iteration: int, policy: Policy) -> dict:
+        rates = eval_policy_settings(policy, self.args)
+        self.curve.append({"iteration": iteration, **{f"setting_{s}": r for s, r in rates.items()}})
+        self.log(iteration, {f"eval/success_setting_{s}": r for s, r in rates.items()})
+        from tqdm import tqdm
+        tqdm.write(f"[{self.algorithm}] iteration {iteration}: success " +
+                   " ".join(f"s{s}={r:.3f}" for s, r in rates.items()))
+        return rates
+
+    def finish(self, policy_entry: dict, **extra) -> dict:
+        """Save the checkpoint and results.json (best over evaluations and last, per setting)."""
+        if not self.curve:
+            raise RuntimeError("finish() before any evaluation")
+        save_checkpoint(os.path.join(self.out, "checkpoint.pt"), self.algorithm, self.args,
+                        policy_entry)
+        keys = [f"setting_{s}" for s in (1, 2, 3)]
+        results = {"algorithm": self.algorithm, "dataset": self.args.dataset, "seed": self.args.seed,
+                   "best": {k: max(point[k] for point in self.curve) for k in keys},
+                   "last": {k: self.curve[-1][k] for k in keys}, "curve": self.curve,
+                   "wall_time_s": round(time.time() - self.start, 1), **extra}
+        tmp = os.path.join(self.out, "results.json.tmp")
+        with open(tmp, "w") as f:
+            json.dump(results, f, indent=2)
+        os.replace(tmp, os.path.join(self.out, "results.json"))
+        if self.writer is not None:
+            self.writer.close()
+        print(f"[{self.algorithm}] wrote {self.out}/checkpoint.pt and results.json "
+              f"(best {results['best']}, last {results['last']}, {results['wall_time_s']} s)")
+        return results

@@ -43,9 +43,11 @@ def test_seeded_envs_roll_out_identically():
 
 def test_reset_options_and_observation():
     env = env_pointmaze.PointMazeEnv()
-    obs, info = env.reset(seed=0, options={"layout": 5, "start": (1, 1), "goal": (3, 1)})
-    assert common.tile_of(obs["state"][:2]) == (1, 1) == info["tile"]
-    assert obs["goal"].tolist() == [3, 1] and np.array_equal(obs["layout"], common.layouts()[5])
+    start, goal = (tuple(int(v) for v in t) for t in np.argwhere(~common.layouts()[5])[[0, -1]])
+    obs, info = env.reset(seed=0, options={"layout": 5, "start": start, "goal": goal})
+    assert common.tile_of(obs["state"][:2]) == start == info["tile"]
+    assert tuple(obs["goal"].tolist()) == goal
+    assert np.array_equal(obs["layout"], common.layouts()[5])
     assert -np.pi < obs["state"][2] <= np.pi
     pairs = set(common.start_goal_pairs(2))
     for seed in range(5):
@@ -90,6 +92,7 @@ def test_render_top_down():
     env.reset(seed=0, options={"layout": 0, "start": (1, 1), "goal": (23, 23)})
     image = env.render()
     assert image.shape == (500, 500, 3) and image.dtype == np.uint8
-    assert tuple(image[10, 470]) == (60, 180, 75)  # goal (23, 23): top right, north up
+    assert tuple(image[30, 470]) == (60, 180, 75)  # goal (23, 23): 2nd tile row from the top
+    assert tuple(image[10, 470]) == (70, 70, 80)  # top wall ring
     assert tuple(image[490, 250]) == (70, 70, 80)  # bottom wall ring
     assert (image[460:500, 20:40] == (200, 40, 40)).all(axis=-1).any()  # the agent in (1, 1)

@@ -1,0 +1,67 @@
+"""Behavioural cloning, the flat "BC" and "BC VRN" rows of Table 1 (Sect. 5.3).
+
+A Gaussian policy pi(a | s) is fitted by maximum likelihood to the dataset's actions.
+`--arch mlp`: the LL MLP on the flat features (state, goal offset, 8 neighbour occupancies);
+`--arch vrn`: the VRN trunk over z^I with a widened fully-connected head (common.BCVRN).
+
+    python bc.py --dataset optimal.npz --arch vrn
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import torch
+import tyro
+from tqdm import trange
+
+import common
+
+ALGORITHMS = {"mlp": "bc", "vrn": "bc_vrn"}
+
+
+@dataclass
+class Args(common.TrainArgs):
+    arch: Literal["mlp", "vrn"] = "mlp"
+    """mlp: the LL MLP architecture (BC); vrn: the VRN architecture (BC VRN)"""
+    learning_rate: float = 3e-4
+    """Adam learning rate"""
+
+
+def main(args: Args) -> None:
+    if args.eval_only:
+        return common.eval_only(args, set(ALGORITHMS.values()))
+    common.seed_everything(args.seed)
+    device = common.train_device(args)
+    data = common.load_dataset_or_exit(args.dataset)
+    maps = common.dataset_maps(data)
+    observations, episodes = data["observations"], data["episode_ids"]
+    features = common.ll_features(observations, data["goals"], maps, episodes)
+    actions = torch.as_tensor(data["actions"])
+
+    net = (common.GaussianMLP() if args.arch == "mlp" else common.BCVRN()).to(device)
+    optimizer = torch.optim.Adam(net.parameters(), lr=args.learning_rate)
+    run = common.Run(ALGORITHMS[args.arch], args)
+    rng = np.random.default_rng(args.seed)
+
+    for iteration in trange(1, args.iterations + 1, desc=run.algorithm, mininterval=2):
+        index = rng.integers(len(actions), size=args.batch_size)
+        batch_features = torch.as_tensor(features[index], device=device)
+        z = (torch.as_tensor(common.vrn_input(observations[index], maps, episodes[index]),
+                             device=device) if net.uses_vrn_input else None)
+        loss = -net.log_prob(actions[index].to(device), batch_features, z).mean()  # max likelihood
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        if iteration % 100 == 0:
+            run.log(iteration, {"losses/nll": loss.item()})
+        if iteration % args.eval_every == 0 or iteration == args.iterations:
+            run.evaluate(iteration, common.FlatPolicy(net.eval()))
+            net.train()
+    run.finish(common.flat_entry(net))
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
