@@ -1,0 +1,126 @@
+"""TD3+BC offline RL with the LL MLP architecture: the "ORL" row of Table 1 (Sect. 5.3).
+
+Fujimoto & Gu (2021), with the published defaults: actor loss -lambda Q(s, pi(s)) + (pi(s) - a)^2,
+lambda = alpha / mean |Q| (detached); clipped double-Q targets with target policy smoothing;
+delayed actor and target updates. Rewards are the dataset's sparse -1 / 0; only reaching the goal
+ends the bootstrap (a time-limit end still bootstraps). The flat features are normalised with the
+dataset's statistics, which are stored in the actor (so in the checkpoint).
+
+    python td3_bc.py --dataset optimal.npz
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+import tyro
+from tqdm import trange
+
+import common
+
+
+@dataclass
+class Args(common.TrainArgs):
+    learning_rate: float = 3e-4
+    """Adam learning rate of actor and critics"""
+    gamma: float = 0.99
+    """discount factor"""
+    tau: float = 0.005
+    """Polyak rate of the target networks"""
+    policy_noise: float = 0.2
+    """std of the target policy smoothing noise"""
+    noise_clip: float = 0.5
+    """clip of the target policy smoothing noise"""
+    policy_delay: int = 2
+    """actor and target updates every this many critic updates"""
+    alpha: float = 2.5
+    """weight of the RL term: lambda = alpha / mean |Q|"""
+
+
+class Critic(nn.Module):
+    """Two Q-networks Q_1, Q_2 over (normalised features, action)."""
+
+    def __init__(self, feature_mean: torch.Tensor, feature_std: torch.Tensor):
+        super().__init__()
+        self.register_buffer("feature_mean", feature_mean)
+        self.register_buffer("feature_std", feature_std)
+        self.q1, self.q2 = (common.mlp(common.FEATURE_DIM + 2, 1) for _ in range(2))
+
+    def forward(self, features, actions):
+        x = torch.cat([(features - self.feature_mean) / self.feature_std, actions], dim=1)
+        return self.q1(x)[:, 0], self.q2(x)[:, 0]
+
+
+def polyak(target: nn.Module, source: nn.Module, tau: float) -> None:
+    with torch.no_grad():
+        for t, s in zip(target.parameters(), source.parameters()):
+            t.lerp_(s, tau)
+
+
+def main(args: Args) -> None:
+    if args.eval_only:
+        return common.eval_only(args, {"td3_bc"})
+    common.seed_everything(args.seed)
+    device = common.train_device(args)
+    data = common.load_dataset_or_exit(args.dataset)
+    maps = common.dataset_maps(data)
+    features = common.ll_features(data["observations"], data["goals"], maps, data["episode_ids"])
+    next_features = common.ll_features(data["next_observations"], data["goals"], maps,
+                                       data["episode_ids"])
+    tensors = {k: torch.as_tensor(v, device=device) for k, v in {
+        "features": features, "next_features": next_features, "actions": data["actions"],
+        "rewards": data["rewards"], "not_dones": 1.0 - data["terminals"].astype(np.float32)}.items()}
+    feature_mean = torch.as_tensor(features.mean(axis=0), device=device)
+    feature_std = torch.as_tensor(features.std(axis=0) + 1e-3, device=device)
+
+    actor = common.DeterministicMLP().to(device)
+    actor.feature_mean.copy_(feature_mean)
+    actor.feature_std.copy_(feature_std)
+    critic = Critic(feature_mean, feature_std).to(device)
+    actor_target, critic_target = copy.deepcopy(actor), copy.deepcopy(critic)
+    actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.learning_rate)
+    critic_optimizer = torch.optim.Adam(critic.parameters(), lr=args.learning_rate)
+    run = common.Run("td3_bc", args)
+    rng = np.random.default_rng(args.seed)
+
+    for iteration in trange(1, args.iterations + 1, desc=run.algorithm, mininterval=2):
+        index = torch.as_tensor(rng.integers(len(features), size=args.batch_size), device=device)
+        batch = {k: v[index] for k, v in tensors.items()}
+        with torch.no_grad():  # clipped double-Q target with target policy smoothing
+            noise = (torch.randn_like(batch["actions"]) * args.policy_noise).clamp(
+                -args.noise_clip, args.noise_clip)
+            next_actions = (actor_target(batch["next_features"]) + noise).clamp(-1.0, 1.0)
+            target_q = torch.min(*critic_target(batch["next_features"], next_actions))
+            target_q = batch["rewards"] + args.gamma * batch["not_dones"] * target_q
+        q1, q2 = critic(batch["features"], batch["actions"])
+        critic_loss = F.mse_loss(q1, target_q) + F.mse_loss(q2, target_q)
+        critic_optimizer.zero_grad()
+        critic_loss.backward()
+        critic_optimizer.step()
+
+        if iteration % args.policy_delay == 0:
+            policy_actions = actor(batch["features"])
+            q = critic(batch["features"], policy_actions)[0]
+            lam = args.alpha / q.abs().mean().detach()
+            actor_loss = -lam * q.mean() + F.mse_loss(policy_actions, batch["actions"])
+            actor_optimizer.zero_grad()
+            actor_loss.backward()
+            actor_optimizer.step()
+            polyak(critic_target, critic, args.tau)
+            polyak(actor_target, actor, args.tau)
+        if iteration % 100 == 0:
+            run.log(iteration, {"losses/critic": critic_loss.item(), "losses/actor": actor_loss.item(),
+                                "values/q": q1.mean().item()})
+        if iteration % args.eval_every == 0 or iteration == args.iterations:
+            run.evaluate(iteration, common.FlatPolicy(actor.eval()))
+            actor.train()
+    run.finish(common.flat_entry(actor))
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
