@@ -1,0 +1,294 @@
+"""Table 1 end to end: datasets, every row on both datasets for N seeds, tables, plots, verdicts.
+
+Each (algorithm, dataset, seed) run is an independent job with its own folder under
+RESULTS/runs/; a job is done when its results.json exists, so an interrupted run resumes where it
+stopped, and a failed job is reported without stopping the others (only the jobs that need it are
+skipped). Jobs run in local processes (`--workers`), or on a Dask cluster (`--dask ADDRESS`,
+`pip install -e ".[cluster]"`; the results folder must then be on a filesystem the workers share).
+
+    python reproduce.py --preset quick            # all rows, 1 seed, short runs (~20 min, 2 cores)
+    python reproduce.py --preset paper            # 10 seeds, the paper's iteration counts
+    python reproduce.py --table-only              # rebuild the tables and plots from finished runs
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import tyro
+
+ROOT = os.path.dirname(os.path.abspath(__file__))
+DATASETS = ("optimal", "mediocre")
+SETTINGS = ("setting_1", "setting_2", "setting_3")
+# Table 1 row -> (run name, script and its own arguments, iteration key, the run it needs)
+ROWS = {
+    "BC": ("bc", ["bc.py", "--arch", "mlp"], "flat", None),
+    "BC VRN": ("bc_vrn", ["bc.py", "--arch", "vrn"], "flat", None),
+    "ORL": ("td3_bc", ["td3_bc.py"], "flat", None),
+    "HHIM": ("hhim", ["hhim.py"], "hierarchical", None),
+    "Stage 1": ("stage1", ["horible_stage1.py"], "hierarchical", None),
+    "Stage 1, w init": ("stage1_init", ["horible_stage1.py", "--init"], "hierarchical", "hhim_init"),
+    "HORIBLe-VRN": ("horible_vrn", ["horible_stage2.py", "--stage1"], "refinement", "stage1_init"),
+    "HBCQ": ("hbcq", ["hbcq.py", "--stage1"], "refinement", "stage1_init"),
+}
+# preset -> (seeds, iterations per kind, --eval-every divisor, --eval-episodes)
+PRESETS = {
+    "quick": (1, {"flat": 2000, "hierarchical": 1500, "init": 500, "refinement": 1500}, 2, 5),
+    "paper": (10, {"flat": 10000, "hierarchical": 10000, "init": 2500, "refinement": 10000}, 4, 10),
+}
+
+
+@dataclass
+class Args:
+    preset: Literal["quick", "paper"] = "paper"
+    """quick: 1 seed, short runs, 5 evaluation episodes per layout; paper: 10 seeds, the paper's
+    iteration counts (10000; 2500 for the HHIM initialisation of stage 1)"""
+    seeds: int | None = None
+    """override the preset's number of seeds"""
+    results: str = "results"
+    """results folder: runs/ (one folder per job), table1.md, plots"""
+    data_dir: str = "."
+    """where optimal.npz and mediocre.npz are (collected there when missing)"""
+    workers: int = max(1, len(os.sched_getaffinity(0)))
+    """jobs run in parallel on this machine, each with torch limited to one thread"""
+    dask: str | None = None
+    """run the jobs on this Dask scheduler address instead ("local": an in-process cluster)"""
+    table_only: bool = False
+    """only rebuild the tables and plots from the finished runs"""
+    extra: tuple[str, ...] = ()
+    """extra arguments for every training job (e.g. --extra --batch-size 32, for tests)"""
+
+
+@dataclass
+class Job:
+    name: str  # e.g. "bc_vrn-optimal-s0"; its folder is RESULTS/runs/NAME
+    command: list
+    done_file: str  # the job is done when this file exists
+    needs: list = field(default_factory=list)  # names of the jobs it needs
+
+
+def build_jobs(args: Args) -> list[Job]:
+    """The job graph: datasets, HHIM inits (2500 iterations), then every row, seed and dataset."""
+    seeds, iterations, eval_divisor, eval_episodes = PRESETS[args.preset]
+    seeds = args.seeds or seeds
+    runs = os.path.join(args.results, "runs")
+    jobs = []
+    for dataset in DATASETS:
+        path = os.path.join(args.data_dir, f"{dataset}.npz")
+        jobs.append(Job(f"data-{dataset}", [sys.executable, "collect_data.py", "--quality", dataset,
+                                            "--out", path], path))
+        for seed in range(seeds):
+            def train(name, script, kind, needs=None):
+                out = os.path.join(runs, f"{name}-{dataset}-s{seed}")
+                command = [sys.executable, *script]
+                if needs:
+                    command.append(os.path.join(runs, f"{needs}-{dataset}-s{seed}", "checkpoint.pt"))
+                n = iterations[kind]
+                command += ["--dataset", path, "--seed", str(seed), "--iterations", str(n),
+                            "--eval-every", str(max(1, n // eval_divisor)),
+                            "--eval-episodes", str(eval_episodes), "--out", out, *args.extra]
+                jobs.append(Job(f"{name}-{dataset}-s{seed}", command,
+                                os.path.join(out, "results.json"),
+                                [f"data-{dataset}"] + ([f"{needs}-{dataset}-s{seed}"] if needs else [])))
+            train("hhim_init", ["hhim.py"], "init")
+            for name, script, kind, needs in ROWS.values():
+                train(name, script, kind, needs)
+    return jobs
+
+
+def run_job(job: Job) -> tuple[str, int, float]:
+    """Run one job as a subprocess (torch on one thread); its output goes to a log beside it."""
+    start = time.time()
+    folder = os.path.dirname(job.done_file) or "."
+    os.makedirs(folder, exist_ok=True)
+    log_path = os.path.join(folder, f"{job.name}.log")
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    with open(log_path, "w") as log:
+        code = subprocess.call(job.command, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, env=env)
+    return job.name, code, time.time() - start
+
+
+def execute(jobs: list[Job], submit, poll_seconds: float = 0.5) -> dict:
+    """Run the job graph: submit every job whose needs are done; a failed job's dependants are
+    skipped. `submit(job)` returns a future. Returns {name: "done" | "failed" | "skipped"}."""
+    status = {job.name: "done" for job in jobs if os.path.exists(job.done_file)}
+    pending = [job for job in jobs if job.name not in status]
+    running: dict = {}
+    print(f"{len(jobs)} jobs, {len(status)} already done, {len(pending)} to run", flush=True)
+    while pending or running:
+        for job in list(pending):
+            if any(status.get(need) in ("failed", "skipped") for need in job.needs):
+                status[job.name] = "skipped"
+                pending.remove(job)
+                print(f"skipped {job.name} (a job it needs failed)", flush=True)
+            elif all(status.get(need) == "done" for need in job.needs):
+                running[job.name] = (job, submit(job))
+                pending.remove(job)
+        for name, (job, future) in list(running.items()):
+            if future.done():
+                del running[name]
+                try:
+                    _, code, seconds = future.result()
+                except Exception as error:  # a worker lost or the job could not start
+                    code, seconds = f"{type(error).__name__}: {error}", 0.0
+                ok = code == 0 and os.path.exists(job.done_file)
+                status[name] = "done" if ok else "failed"
+                print(f"{'finished' if ok else 'FAILED'} {name} in {seconds:.0f} s"
+                      + ("" if ok else f" (exit {code}; log in its run folder)"), flush=True)
+        time.sleep(poll_seconds)
+    return status
+
+
+def mean_se(values) -> tuple[float, float]:
+    """Mean and standard error (sample std / sqrt(n); 0 for one value)."""
+    values = np.asarray(values, dtype=float)
+    se = values.std(ddof=1) / np.sqrt(len(values)) if len(values) > 1 else 0.0
+    return float(values.mean()), float(se)
+
+
+def aggregate(runs_dir: str) -> dict:
+    """{(row, dataset): {"best"|"last": {setting: (mean, se)}, "seeds": n, "curves": [...]}}"""
+    table = {}
+    for row, (name, *_rest) in ROWS.items():
+        for dataset in DATASETS:
+            results = []
+            for folder in sorted(os.listdir(runs_dir)) if os.path.isdir(runs_dir) else []:
+                path = os.path.join(runs_dir, folder, "results.json")
+                if folder.startswith(f"{name}-{dataset}-s") and os.path.exists(path):
+                    results.append(json.load(open(path)))
+            if results:
+                table[row, dataset] = {
+                    kind: {s: mean_se([r[kind][s] for r in results]) for s in SETTINGS}
+                    for kind in ("best", "last")} | {
+                    "seeds": len(results), "curves": [r["curve"] for r in results],
+                    "wall_time_s": sum(r["wall_time_s"] for r in results)}
+    return table
+
+
+def compare(table, a, b, dataset, setting) -> str:
+    """Is row a better than row b (best policies)? The difference with its standard error."""
+    if (a, dataset) not in table or (b, dataset) not in table:
+        return f"{a} vs {b} ({dataset}, {setting}): missing runs"
+    (ma, sa), (mb, sb) = table[a, dataset]["best"][setting], table[b, dataset]["best"][setting]
+    diff, se = ma - mb, float(np.hypot(sa, sb))
+    verdict = "holds" if diff > 2 * se and diff > 0 else ("reversed" if diff < -2 * se else
+                                                           "not significant")
+    return f"{a} - {b} ({dataset}, {setting[-1]}): {diff:+.3f} +- {se:.3f}: {verdict}"
+
+
+def verdicts(table) -> list[str]:
+    """H.1-3 (Sect. 1, 5.4) as comparisons of the best policies; 'holds' = difference > 2 SE."""
+    lines = ["H.1 (BC VRN generalises better than BC):"]
+    lines += [compare(table, "BC VRN", "BC", d, s) for d in DATASETS for s in SETTINGS[1:]]
+    lines += ["H.2 (stage 1 w init beats HHIM and BC VRN on settings 2, 3):"]
+    lines += [compare(table, "Stage 1, w init", b, d, s)
+              for b in ("HHIM", "BC VRN") for d in DATASETS for s in SETTINGS[1:]]
+    lines += ["H.3 (stage 2 improves on stage 1 w init on mediocre data; HBCQ is worse):"]
+    lines += [compare(table, "HORIBLe-VRN", b, "mediocre", s)
+              for b in ("Stage 1, w init", "HBCQ") for s in SETTINGS]
+    return lines
+
+
+def write_report(args: Args, seconds: float) -> str:
+    table = aggregate(os.path.join(args.results, "runs"))
+    paper = json.load(open(os.path.join(ROOT, "results", "paper_table1.json")))["rows"]
+    seeds = sorted({v["seeds"] for v in table.values()}) or [0]
+    header = ("| row | " + " | ".join(f"{d} {s[-1]}" for d in DATASETS for s in SETTINGS) + " |\n"
+              + "|---" * 7 + "|\n")
+    command = ("python reproduce.py --table-only (tables rebuilt from the finished runs)"
+               if args.table_only else f"python reproduce.py --preset {args.preset}"
+               + (f" --seeds {args.seeds}" if args.seeds else ""))
+    run_minutes = sum(v["wall_time_s"] for v in table.values()) / 60
+    text = [f"# Table 1, reproduced\n\nCommand: `{command}`; {'/'.join(map(str, seeds))} seeds "
+            f"per row; wall time of this invocation {seconds / 60:.1f} min, sum of the training "
+            f"runs' wall times {run_minutes:.1f} min; machine: {os.cpu_count()} CPU cores, no GPU "
+            f"used. Cells: mean +- standard error over seeds of the success rate (120 episodes per "
+            f"setting and seed); [the paper's value].\n"]
+    for kind in ("best", "last"):
+        text.append(f"\n## {kind.capitalize()} policies\n\n{header}")
+        for row in ROWS:
+            cells = []
+            for d, dataset in enumerate(DATASETS):
+                for s, setting in enumerate(SETTINGS):
+                    pm, ps = paper[row][3 * d + s]
+                    ours = table.get((row, dataset))
+                    mine = f"{ours[kind][setting][0]:.3f} +- {ours[kind][setting][1]:.3f}" if ours else "-"
+                    cells.append(f"{mine} [{pm:.3f} +- {ps:.3f}]" if kind == "best" else mine)
+            text.append(f"| {row} | " + " | ".join(cells) + " |\n")
+    text.append("\n## Hypotheses (best policies; 'holds' = difference > 2 standard errors)\n\n")
+    text += [f"- {line}\n" if not line.startswith("H.") else f"\n{line}\n\n" for line in verdicts(table)]
+    text.append("\nPlots: `table1.png` (best policies), `curves.png` (success vs iteration).\n")
+    report = "".join(text)
+    with open(os.path.join(args.results, "table1.md"), "w") as f:
+        f.write(report)
+    plot(table, paper, args.results)
+    return report
+
+
+def plot(table, paper, results_dir) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    rows = list(ROWS)
+    fig, axes = plt.subplots(2, 3, figsize=(15, 8), sharey=True)
+    for d, dataset in enumerate(DATASETS):
+        for s, setting in enumerate(SETTINGS):
+            ax = axes[d, s]
+            ours = [table[r, dataset]["best"][setting] if (r, dataset) in table else (np.nan, 0)
+                    for r in rows]
+            x = np.arange(len(rows))
+            ax.bar(x - 0.2, [m for m, _ in ours], 0.4, yerr=[e for _, e in ours], label="this run")
+            ax.bar(x + 0.2, [paper[r][3 * d + s][0] for r in rows], 0.4, alpha=0.5, label="paper")
+            ax.set_xticks(x, rows, rotation=45, ha="right", fontsize=8)
+            ax.set_title(f"{dataset}, setting {s + 1}")
+    axes[0, 0].legend()
+    axes[0, 0].set_ylabel("success rate (best policy)")
+    fig.tight_layout()
+    fig.savefig(os.path.join(results_dir, "table1.png"), dpi=100)
+    fig, axes = plt.subplots(2, 3, figsize=(15, 8), sharey=True)
+    for (row, dataset), entry in table.items():
+        d = DATASETS.index(dataset)
+        for s, setting in enumerate(SETTINGS):
+            curves = entry["curves"]
+            steps = [p["iteration"] for p in curves[0]]
+            values = np.mean([[p[setting] for p in c[:len(steps)]] for c in curves], axis=0)
+            axes[d, s].plot(steps, values, marker="o", label=row)
+            axes[d, s].set_title(f"{dataset}, setting {s + 1}")
+    axes[0, 0].legend(fontsize=7)
+    axes[1, 1].set_xlabel("iteration")
+    fig.tight_layout()
+    fig.savefig(os.path.join(results_dir, "curves.png"), dpi=100)
+    plt.close("all")
+
+
+def main(args: Args) -> None:
+    start = time.time()
+    os.makedirs(args.results, exist_ok=True)
+    if not args.table_only:
+        jobs = build_jobs(args)
+        if args.dask:
+            from dask.distributed import Client, LocalCluster
+            cluster = (LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=False,
+                                    dashboard_address=None)
+                       if args.dask == "local" else None)
+            with Client(cluster or args.dask) as client:
+                status = execute(jobs, lambda job: client.submit(run_job, job, pure=False))
+        else:
+            from concurrent.futures import ThreadPoolExecutor  # each job is its own process
+            with ThreadPoolExecutor(args.workers) as pool:
+                status = execute(jobs, lambda job: pool.submit(run_job, job))
+        failed = [name for name, s in status.items() if s != "done"]
+        if failed:
+            print(f"{len(failed)} jobs did not finish: {', '.join(failed)}")
+    print(write_report(args, time.time() - start))
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))

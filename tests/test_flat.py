@@ -1,0 +1,123 @@
+"""Shared networks, checkpoints and the flat baselines bc.py (MLP, VRN) and td3_bc.py."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+import torch
+
+import common
+from conftest import run_script
+
+TINY = ["--iterations", "30", "--eval-every", "15", "--eval-episodes", "1", "--batch-size", "32"]
+
+
+def test_gaussian_log_prob_matches_torch_distributions():
+    generator = torch.Generator().manual_seed(0)
+    mean, log_std = torch.randn(50, 2, generator=generator), torch.randn(50, 2, generator=generator)
+    actions = torch.rand(50, 2, generator=generator) * 2 - 1
+    expected = torch.distributions.Normal(mean, log_std.exp()).log_prob(actions).sum(-1)
+    assert torch.allclose(common.gaussian_log_prob(mean, log_std, actions), expected, atol=1e-5)
+    net = common.GaussianMLP()
+    features = torch.randn(7, common.FEATURE_DIM)
+    m, s = net(features)
+    expected = torch.distributions.Normal(m, s.exp()).log_prob(actions[:7]).sum(-1)
+    assert torch.allclose(net.log_prob(actions[:7], features), expected, atol=1e-5)
+
+
+@pytest.mark.parametrize("direction", range(4))
+def test_vrn_readout_picks_the_neighbour_of_each_direction(direction):
+    """A hand-made prior crop whose best neighbour lies in `direction`; with a zero correction
+    the refined map is the prior and the argmax of the 4 scores is that direction."""
+    vrn = common.VRN()
+    torch.nn.init.zeros_(vrn.correction.weight)
+    torch.nn.init.zeros_(vrn.correction.bias)
+    z = torch.randn(1, 6, common.CROP, common.CROP)
+    z[0, 1] = -5.0
+    c = common.CROP // 2
+    di, dj = common.DIRECTIONS[direction]
+    z[0, 1, c + di, c + dj] = 1.0
+    z[0, 1, c - di, c - dj] = 0.5  # the opposite cell, a distractor
+    scores = vrn.scores(z)
+    assert scores.argmax().item() == direction
+    assert scores[0, direction].item() == 1.0
+
+
+def test_readout_cells_follow_the_tile_convention():
+    """North = +j, East = +i, on a map indexed [i, j] like the layouts."""
+    value_map = torch.arange(49.0).reshape(1, 7, 7)
+    assert common.readout(value_map).tolist() == [[3 * 7 + 4, 4 * 7 + 3, 3 * 7 + 2, 2 * 7 + 3]]
+
+
+def test_vrn_input_matches_the_prior_around_the_agent():
+    lid = 3
+    goal = tuple(int(v) for v in np.argwhere(~common.layouts()[lid])[-1])
+    maps = common.EpisodeMaps.build(common.layouts()[[lid]], np.array([goal]))
+    tile = tuple(int(v) for v in np.argwhere(~common.layouts()[lid])[len(np.argwhere(~common.layouts()[lid])) // 2])
+    state = np.array([[tile[0] + 0.3, tile[1] + 0.6, 0.5, 0.1, -0.2, 0.3]])
+    z = common.vrn_input(state, maps)
+    prior = common.value_prior(lid, goal)
+    c = common.CROP // 2
+    for di in range(-c, c + 1):
+        for dj in range(-c, c + 1):
+            i, j = tile[0] + di, tile[1] + dj
+            inside = 0 <= i < 25 and 0 <= j < 25
+            assert z[0, 0, c + di, c + dj] == (common.layouts()[lid][i, j] if inside else 1)
+            if inside and not common.layouts()[lid][i, j]:
+                expected = np.clip(prior[i, j] - prior[tile], -10, 10)
+                assert z[0, 1, c + di, c + dj] == pytest.approx(expected)
+    assert np.allclose(z[0, 2:, 0, 0], state[0, 2:])
+
+
+def _check_run(out, algorithm):
+    results = json.load(open(os.path.join(out, "results.json")))
+    assert results["algorithm"] == algorithm
+    assert [p["iteration"] for p in results["curve"]] == [15, 30]
+    for key in ("best", "last"):
+        assert set(results[key]) == {"setting_1", "setting_2", "setting_3"}
+        assert all(0.0 <= v <= 1.0 for v in results[key].values())
+    policy = common.load_policy(os.path.join(out, "checkpoint.pt"))
+    episodes = common.evaluation_episodes(3, 1, seed=0)[:2]
+    outcome = common.evaluate(policy, episodes, seed=0)
+    assert len(outcome["successes"]) == 2 and outcome["mean_length"] > 0
+    return policy
+
+
+@pytest.mark.parametrize("script, extra, algorithm", [
+    ("bc.py", ["--arch", "mlp"], "bc"),
+    ("bc.py", ["--arch", "vrn"], "bc_vrn"),
+    ("td3_bc.py", [], "td3_bc"),
+])
+def test_script_trains_saves_and_reloads(tiny_dataset, tmp_path, script, extra, algorithm):
+    out = str(tmp_path / algorithm)
+    result = run_script(script, "--dataset", tiny_dataset, *extra, *TINY, "--out", out)
+    assert result.returncode == 0, result.stderr
+    policy = _check_run(out, algorithm)
+    if algorithm == "td3_bc":  # normalisation statistics travel in the checkpoint
+        data = common.load_dataset(tiny_dataset)
+        features = common.ll_features(data["observations"], data["goals"],
+                                      common.dataset_maps(data), data["episode_ids"])
+        assert np.allclose(policy.net.feature_mean.numpy(), features.mean(axis=0), atol=1e-4)
+    evaluated = run_script(script, "--eval-only", "--checkpoint", f"{out}/checkpoint.pt",
+                           "--eval-episodes", "1")
+    assert evaluated.returncode == 0, evaluated.stderr
+    rates = json.loads(evaluated.stdout.strip().splitlines()[-1])["success_rate"]
+    assert set(rates) == {"1", "2", "3"}
+
+
+def test_wrong_or_corrupted_checkpoint_is_a_one_line_error(tiny_dataset, tmp_path):
+    out = str(tmp_path / "bc")
+    assert run_script("bc.py", "--dataset", tiny_dataset, *TINY, "--out", out).returncode == 0
+    corrupted = tmp_path / "corrupted.pt"
+    corrupted.write_bytes(open(f"{out}/checkpoint.pt", "rb").read()[:1000])
+    for script, path, message in [("td3_bc.py", f"{out}/checkpoint.pt", "a 'bc' checkpoint"),
+                                  ("bc.py", str(corrupted), "not a readable checkpoint"),
+                                  ("bc.py", str(tmp_path / "missing.pt"), "no such file")]:
+        result = run_script(script, "--eval-only", "--checkpoint", path)
+        assert result.returncode == 2
+        assert result.stderr.strip().count("\n") == 0 and message in result.stderr
+        assert "Traceback" not in result.stderr
+    with pytest.raises(ValueError, match="not a horible-vrn"):
+        torch.save({"weights": 1}, tmp_path / "other.pt")
+        common.load_checkpoint(str(tmp_path / "other.pt"))

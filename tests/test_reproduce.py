@@ -1,0 +1,108 @@
+"""reproduce.py: the job graph, resume, a failing job, table aggregation, the Dask backend."""
+
+import json
+import os
+import sys
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import pytest
+
+import reproduce
+
+
+def _job(tmp_path, name, code=0, needs=(), log=None):
+    """A job that appends its name to `log`, then writes its done file (or exits with `code`)."""
+    done = tmp_path / name / "results.json"
+    script = (f"import os, sys; open({str(log)!r}, 'a').write({name!r} + '\\n'); "
+              f"os.makedirs({str(done.parent)!r}, exist_ok=True); "
+              f"sys.exit({code}) if {code} else open({str(done)!r}, 'w').write('{{}}')")
+    return reproduce.Job(name, [sys.executable, "-c", script], str(done), list(needs))
+
+
+def _local(jobs, workers=2):
+    with ThreadPoolExecutor(workers) as pool:
+        return reproduce.execute(jobs, lambda job: pool.submit(reproduce.run_job, job), 0.05)
+
+
+def test_job_graph_dependencies():
+    args = reproduce.Args(preset="quick", seeds=2, results="R", data_dir="D")
+    jobs = {job.name: job for job in reproduce.build_jobs(args)}
+    per_dataset_seed = 1 + len(reproduce.ROWS)  # the HHIM init and every row
+    assert len(jobs) == 2 * (1 + 2 * per_dataset_seed)
+    assert jobs["stage1_init-mediocre-s1"].needs == ["data-mediocre", "hhim_init-mediocre-s1"]
+    assert jobs["horible_vrn-optimal-s0"].needs == ["data-optimal", "stage1_init-optimal-s0"]
+    assert jobs["hbcq-optimal-s1"].needs == ["data-optimal", "stage1_init-optimal-s1"]
+    assert jobs["bc_vrn-optimal-s0"].needs == ["data-optimal"]
+    command = jobs["stage1_init-optimal-s0"].command
+    assert command[command.index("--init") + 1] == os.path.join(
+        "R", "runs", "hhim_init-optimal-s0", "checkpoint.pt")
+    assert command[command.index("--iterations") + 1] == "1500"
+    assert jobs["hhim_init-optimal-s0"].command[jobs["hhim_init-optimal-s0"].command.index(
+        "--iterations") + 1] == "500"
+    assert jobs["data-optimal"].done_file == os.path.join("D", "optimal.npz")
+
+
+def test_order_resume_and_a_failing_job(tmp_path):
+    log = tmp_path / "order.txt"
+    jobs = [_job(tmp_path, "a", log=log), _job(tmp_path, "b", needs=["a"], log=log),
+            _job(tmp_path, "bad", code=3, needs=["a"], log=log),
+            _job(tmp_path, "after_bad", needs=["bad"], log=log),
+            _job(tmp_path, "c", needs=["b"], log=log)]
+    status = _local(jobs)
+    assert status == {"a": "done", "b": "done", "bad": "failed", "after_bad": "skipped", "c": "done"}
+    order = log.read_text().split()
+    assert order[0] == "a" and order.index("b") < order.index("c") and "after_bad" not in order
+    log.write_text("")
+    status = _local(jobs)  # resume: finished jobs are not run again, the failed one is retried
+    assert log.read_text().split() == ["bad"]
+    assert status["a"] == "done" and status["after_bad"] == "skipped"
+
+
+def test_mean_and_standard_error_against_a_hand_computation():
+    mean, se = reproduce.mean_se([0.5, 0.7, 0.9])
+    assert mean == pytest.approx(0.7)
+    assert se == pytest.approx(np.sqrt(((0.2**2 + 0 + 0.2**2) / 2) / 3))
+    assert reproduce.mean_se([0.4]) == (0.4, 0.0)
+
+
+def _fake_run(runs, name, dataset, seed, best, last):
+    folder = runs / f"{name}-{dataset}-s{seed}"
+    folder.mkdir(parents=True)
+    settings = ("setting_1", "setting_2", "setting_3")
+    json.dump({"best": dict(zip(settings, best)), "last": dict(zip(settings, last)),
+               "curve": [{"iteration": 10, **dict(zip(settings, last))}], "wall_time_s": 60.0},
+              open(folder / "results.json", "w"))
+
+
+def test_table_and_verdicts_are_computed_from_the_runs(tmp_path):
+    runs = tmp_path / "runs"
+    for seed, (a, b) in enumerate([(0.9, 0.2), (0.8, 0.3)]):
+        _fake_run(runs, "bc_vrn", "optimal", seed, [a, a, a], [a - 0.1] * 3)
+        _fake_run(runs, "bc", "optimal", seed, [b, b, b], [b] * 3)
+    _fake_run(runs, "bc_vrn_extra", "optimal", 0, [0.0] * 3, [0.0] * 3)  # another row's prefix
+    table = reproduce.aggregate(str(runs))
+    assert table["BC VRN", "optimal"]["seeds"] == 2
+    assert table["BC VRN", "optimal"]["best"]["setting_3"] == pytest.approx((0.85, 0.05))
+    assert table["BC VRN", "optimal"]["last"]["setting_1"] == pytest.approx((0.75, 0.05))
+    line = reproduce.compare(table, "BC VRN", "BC", "optimal", "setting_3")
+    assert "+0.600 +- 0.071: holds" in line
+    assert "missing runs" in reproduce.compare(table, "HHIM", "BC", "optimal", "setting_3")
+    report = reproduce.write_report(reproduce.Args(results=str(tmp_path), table_only=True), 1.0)
+    assert "| BC VRN | 0.850 +- 0.050 [0.984 +- 0.003]" in report
+    assert (tmp_path / "table1.md").exists() and (tmp_path / "table1.png").exists()
+    assert (tmp_path / "curves.png").exists()
+
+
+def test_dask_local_cluster_runs_the_same_jobs(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    log = tmp_path / "order.txt"
+    jobs = [_job(tmp_path, "a", log=log), _job(tmp_path, "b", needs=["a"], log=log),
+            _job(tmp_path, "bad", code=1, log=log)]
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        status = reproduce.execute(
+            jobs, lambda job: client.submit(reproduce.run_job, job, pure=False), 0.05)
+    assert status == {"a": "done", "b": "done", "bad": "failed"}
+    assert log.read_text().split().index("a") < log.read_text().split().index("b")
