@@ -56,12 +56,6 @@ class Critic(nn.Module):
         return self.q1(x)[:, 0], self.q2(x)[:, 0]
 
 
-def polyak(target: nn.Module, source: nn.Module, tau: float) -> None:
-    with torch.no_grad():
-        for t, s in zip(target.parameters(), source.parameters()):
-            t.lerp_(s, tau)
-
-
 def main(args: Args) -> None:
     if args.eval_only:
         return common.eval_only(args, {"td3_bc"})
@@ -111,8 +105,8 @@ def main(args: Args) -> None:
             actor_optimizer.zero_grad()
             actor_loss.backward()
             actor_optimizer.step()
-            polyak(critic_target, critic, args.tau)
-            polyak(actor_target, actor, args.tau)
+            common.polyak_update(critic_target, critic, args.tau)
+            common.polyak_update(actor_target, actor, args.tau)
         if iteration % 100 == 0:
             run.log(iteration, {"losses/critic": critic_loss.item(), "losses/actor": actor_loss.item(),
                                 "values/q": q1.mean().item()})
