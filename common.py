@@ -31,7 +31,7 @@ OPTION_NAMES = ("North", "East", "South", "West")
 NUM_DATA_LAYOUTS = 12  # ids 0-11: data layouts (settings 1, 2); ids 12-23: held-out (setting 3)
 PAIR_DISTANCE = (10, 32)  # shortest-path length (moves) of every start/goal pair
 CROP = 7  # k: side of the VRN input crops
-PRIOR_CLIP = 10.0  # prior crops are centred on the agent's tile and clipped to [-10, 10]
+PRIOR_CLIP = 10.0  # prior crops are clipped to the agent's tile value +- 10
 
 
 # ----------------------------------------------------------------------------------------------
@@ -259,16 +259,16 @@ def _crops(padded: np.ndarray, tiles: np.ndarray, size: int, episodes: np.ndarra
 def vrn_input(states: np.ndarray, maps: EpisodeMaps, episodes=None) -> np.ndarray:
     """z^I (B, 6, 7, 7): layout crop, prior crop, theta, xdot, ydot, thetadot broadcast (Sect. 5.1).
 
-    Row b uses the maps of episode `episodes[b]` (default: episode b). The prior crop is relative
-    to the agent's tile and clipped to [-PRIOR_CLIP, PRIOR_CLIP], so that a plan reads alike
-    wherever the goal is; walls and off-map tiles get -PRIOR_CLIP.
+    Row b uses the maps of episode `episodes[b]` (default: episode b). The prior crop holds the
+    prior's values (minus the moves to the goal), clipped to [v - PRIOR_CLIP, v + PRIOR_CLIP]
+    around the value v of the agent's tile; walls and off-map tiles get v - PRIOR_CLIP.
     """
     states = np.asarray(states, dtype=np.float32)
     episodes = _rows(maps, episodes)
     tiles = tiles_of(states[:, :2])
-    centre = maps.prior[episodes, tiles[:, 0] + PAD, tiles[:, 1] + PAD]
-    prior = np.clip(_crops(maps.prior, tiles, CROP, episodes) - centre[:, None, None],
-                    -PRIOR_CLIP, PRIOR_CLIP)
+    centre = maps.prior[episodes, tiles[:, 0] + PAD, tiles[:, 1] + PAD][:, None, None]
+    prior = np.clip(_crops(maps.prior, tiles, CROP, episodes), centre - PRIOR_CLIP,
+                    centre + PRIOR_CLIP)
     broadcast = np.broadcast_to(states[:, 2:, None, None], (len(states), 4, CROP, CROP))
     walls = _crops(maps.walls, tiles, CROP, episodes)
     return np.concatenate([walls[:, None], prior[:, None], broadcast], axis=1).astype(np.float32)
@@ -472,7 +472,7 @@ def load_dataset(path: str) -> dict:
         with np.load(path, allow_pickle=False) as archive:
             data = {key: archive[key] for key in archive.files}
     except Exception as error:  # np.load raises many kinds for a file that is not an npz
-        fail(f"not a readable .npz file ({type(error).__name__}: {error})")
+        raise ValueError(f"{path}: not a readable .npz file ({type(error).__name__}: {error})") from None
     missing = [k for k in (*DATASET_SCHEMA, "meta") if k not in data]
     if missing:
         fail(f"missing keys {missing}")
@@ -497,7 +497,7 @@ def load_dataset(path: str) -> dict:
         fail(f"episode_ids must run contiguously from 0 to {e - 1}")
     ends = np.append(ids[1:] != ids[:-1], True)
     flagged = data["terminals"] | data["timeouts"]
-    if not np.array_equal(flagged, ends):
+    if not np.array_equal(flagged, ends) or (data["terminals"] & data["timeouts"]).any():
         fail("each episode must end with exactly one terminal or timeout flag, on its last step")
     inner = ~ends[:-1]
     if not np.allclose(data["next_observations"][:-1][inner], data["observations"][1:][inner]):
@@ -598,9 +598,12 @@ class GaussianMLP(Network):
 class VRN(Network):
     """The Value Refinement Network (Sect. 3.3): z^I (B, 6, 7, 7) -> a refined 7 x 7 value map.
 
-    3x3 convolutions (same padding) give a correction that is added to the prior crop (residual
-    refinement); the values at the centre's N/E/S/W neighbours are the 4 HL action scores:
-    softmax = the Soft-VRN policy omega(o | z^I), the scores themselves = Q(z^I, o) in stage 2.
+    3x3 convolutions (same padding) over z^I, whose prior channel they see relative to the
+    agent's tile value (a plan reads alike wherever the goal is), give a correction that is added
+    to the prior crop (residual refinement). The values at the centre's N/E/S/W neighbours are
+    the 4 HL action scores: softmax = the Soft-VRN policy omega(o | z^I) (which the tile value
+    does not change), the scores themselves = Q(z^I, o) in stage 2, where the prior's values
+    carry how far the goal is.
     """
 
     def __init__(self, channels: int = VRN_CHANNELS, layers: int = VRN_LAYERS):
@@ -611,8 +614,13 @@ class VRN(Network):
         self.trunk = nn.Sequential(*convs)
         self.correction = nn.Conv2d(channels, 1, 1)
 
+    def features(self, z):
+        """The trunk's (B, channels, 7, 7) features of z^I, its prior relative to the centre."""
+        relative = z[:, 1:2] - z[:, 1:2, CENTRE:CENTRE + 1, CENTRE:CENTRE + 1]
+        return self.trunk(torch.cat([z[:, :1], relative, z[:, 2:]], dim=1))
+
     def forward(self, z):
-        return z[:, 1] + self.correction(self.trunk(z))[:, 0]
+        return z[:, 1] + self.correction(self.features(z))[:, 0]
 
     def scores(self, z):
         return readout(self(z))
@@ -641,7 +649,7 @@ class BCVRN(Network):
         self.head = mlp(channels * CROP * CROP + FEATURE_DIM, 4, hidden)
 
     def forward(self, features, z):
-        trunk = self.vrn.trunk(z).flatten(1)
+        trunk = self.vrn.features(z).flatten(1)
         mean, log_std = self.head(torch.cat([trunk, features], dim=1)).chunk(2, dim=-1)
         return mean, log_std.clamp(*LOG_STD_RANGE)
 
@@ -694,6 +702,26 @@ def bcq_allowed(imitation_logits: torch.Tensor, threshold: float = BCQ_THRESHOLD
 def constrained_argmax(q_values: torch.Tensor, allowed: torch.Tensor) -> torch.Tensor:
     """Eq. (10), (14): the allowed action with the largest Q."""
     return q_values.masked_fill(~allowed, -1e9).argmax(dim=-1)
+
+
+def bcq_target(q_next_online: torch.Tensor, q_next_target: torch.Tensor,
+               imitation_logits_next: torch.Tensor, rewards: torch.Tensor, discounts: torch.Tensor,
+               dones: torch.Tensor, threshold: float = BCQ_THRESHOLD) -> torch.Tensor:
+    """The TD target of Eq. (13): r^Z + (1 - d) gamma^Z Q_target(z', o') (B,), where o' is the
+    online Q's argmax at z' among the options the imitation model allows there (Eq. 11, 14).
+
+    q_next_online, q_next_target, imitation_logits_next: (B, O) at z^I_{h_{i+1}}; the rest (B,).
+    """
+    next_options = constrained_argmax(q_next_online, bcq_allowed(imitation_logits_next, threshold))
+    next_values = q_next_target.gather(1, next_options[:, None])[:, 0]
+    return rewards + (1.0 - dones) * discounts * next_values
+
+
+def polyak_update(target: nn.Module, online: nn.Module, tau: float) -> None:
+    """Alg. 2, l. 17: phi_target <- tau phi + (1 - tau) phi_target."""
+    with torch.no_grad():
+        for target_param, param in zip(target.parameters(), online.parameters()):
+            target_param.lerp_(param, tau)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -912,7 +940,43 @@ def option_posterior(log_omega: torch.Tensor, log_pi: torch.Tensor, mask: torch.
     Padded steps contribute 0; a fully masked row returns exp(log_omega).
     """
     log_likelihood = torch.where(mask[:, None, :], log_pi, torch.zeros_like(log_pi)).sum(-1)
+    # the shift cancels in Eq. (4); without it float32 rounds log_omega + (-1e5) to ~0.004
+    log_likelihood = log_likelihood - log_likelihood.max(dim=-1, keepdim=True).values
     return torch.softmax(log_omega + log_likelihood, dim=-1)
+
+
+def segment_log_likelihoods(hl: VRN, ll: GaussianMLP, data: HLData, index: np.ndarray):
+    """The terms of Eq. (4), (8), (9) for segments `index`, on the networks' device:
+    log omega(o | z^I_{h_i}) (B, O), log pi(a_t | s_t, o) per step (B, O, H) and the mask (B, H)."""
+    device = _device(hl)
+    features, actions, mask = data.ll_inputs(index)
+    z = torch.as_tensor(data.z_start(index), device=device)
+    log_omega = torch.log_softmax(hl.scores(z), dim=-1)
+    log_pi = ll.log_prob(torch.as_tensor(actions, device=device)[:, None],
+                         torch.as_tensor(features, device=device))
+    return log_omega, log_pi, torch.as_tensor(mask, device=device)
+
+
+def segment_posteriors(hl: VRN, ll: GaussianMLP, data: HLData, index: np.ndarray,
+                       batch_size: int = 2048, desc: str | None = None) -> np.ndarray:
+    """Eq. (4) under fixed parameters for segments `index` -> (len(index), O), in batches without
+    gradients; `desc` shows a progress bar."""
+    from tqdm import tqdm
+    chunks = []
+    with torch.no_grad():
+        for start in tqdm(range(0, len(index), batch_size), desc=desc, disable=desc is None,
+                          mininterval=2):
+            chunk = index[start:start + batch_size]
+            chunks.append(option_posterior(*segment_log_likelihoods(hl, ll, data, chunk)).cpu())
+    return torch.cat(chunks).numpy()
+
+
+def hl_transitions(data: HLData, index: np.ndarray, device: torch.device):
+    """The HL transitions of segments `index` as tensors: z^I_{h_i}, z^I_{h_{i+1}}, r^Z, gamma^Z, d
+    (the inputs of Eq. 13)."""
+    return tuple(torch.as_tensor(a, device=device) for a in (
+        data.z_start(index), data.z_end(index), data.rewards[index], data.discounts[index],
+        data.dones[index]))
 
 
 def best_permutation_accuracy(predicted: np.ndarray, target: np.ndarray) -> tuple[float, tuple]:
@@ -954,6 +1018,24 @@ class TrainArgs:
     """only evaluate --checkpoint in the three settings and print the success rates"""
     checkpoint: str | None = None
     """the checkpoint that --eval-only evaluates"""
+
+
+@dataclass
+class BCQArgs(TrainArgs):
+    """The HL offline RL of horible_stage2.py and hbcq.py; defaults of discrete BCQ (sfujim/BCQ)."""
+
+    stage1: str | None = None
+    """a horible_stage1.py checkpoint (stage1/stage1_init): its LL pi; stage 2 also uses its HL"""
+    batch_size: int = 64
+    """HL segments per gradient step"""
+    learning_rate: float = 3e-4
+    """Adam learning rate alpha_BCQ"""
+    gamma: float = 0.99
+    """discount gamma of r^Z and gamma^Z (Eq. 5)"""
+    tau: float = 0.005
+    """Polyak rate of the target network, every step (Alg. 2, l. 17)"""
+    threshold: float = BCQ_THRESHOLD
+    """tau_BCQ of Eq. (11): o is allowed where omega(o | z) / max omega >= this"""
 
 
 def seed_everything(seed: int) -> None:

@@ -44,6 +44,19 @@ def test_vrn_readout_picks_the_neighbour_of_each_direction(direction):
     assert scores[0, direction].item() == 1.0
 
 
+def test_vrn_sees_the_prior_relative_to_the_agent_but_keeps_its_values():
+    """The trunk sees the prior relative to the centre (a goal farther away reads alike), the
+    refined map keeps the prior's values (so Q in stage 2 knows the distance)."""
+    vrn = common.VRN()
+    z = torch.randn(3, 6, common.CROP, common.CROP)
+    shifted = z.clone()
+    shifted[:, 1] -= 17.0
+    assert torch.allclose(vrn.features(z), vrn.features(shifted), atol=1e-5)
+    assert torch.allclose(vrn.scores(z) - 17.0, vrn.scores(shifted), atol=1e-4)
+    assert torch.allclose(torch.softmax(vrn.scores(z), -1), torch.softmax(vrn.scores(shifted), -1),
+                          atol=1e-5)
+
+
 def test_readout_cells_follow_the_tile_convention():
     """North = +j, East = +i, on a map indexed [i, j] like the layouts."""
     value_map = torch.arange(49.0).reshape(1, 7, 7)
@@ -65,8 +78,10 @@ def test_vrn_input_matches_the_prior_around_the_agent():
             inside = 0 <= i < 25 and 0 <= j < 25
             assert z[0, 0, c + di, c + dj] == (common.layouts()[lid][i, j] if inside else 1)
             if inside and not common.layouts()[lid][i, j]:
-                expected = np.clip(prior[i, j] - prior[tile], -10, 10)
+                expected = np.clip(prior[i, j], prior[tile] - 10, prior[tile] + 10)
                 assert z[0, 1, c + di, c + dj] == pytest.approx(expected)
+            else:
+                assert z[0, 1, c + di, c + dj] == prior[tile] - 10
     assert np.allclose(z[0, 2:, 0, 0], state[0, 2:])
 
 

@@ -1,0 +1,84 @@
+"""Heuristic HL BCQ (HBCQ), the "HBCQ" row of Table 1 (Sect. 5.3, Eq. 17).
+
+Discrete BCQ for the HL VRN on the heuristic labels o-bar (common.HLData.labels) instead of the
+posteriors of stage 2: the TD loss of Eq. (13) only on the labelled option (Eq. 17). As in the
+original discrete BCQ, the generative model of Eq. (11) is learned alongside Q: a Soft-VRN fitted
+by cross-entropy to the labels. The BCQ rule and target are those of stage 2 (Eq. 13-14, Polyak
+target). Q and the imitation model start from a random initialisation (the paper learns the HL
+"from scratch"); `--init-from-stage1` starts Q from the stage-1 HL weights instead, as stage 2
+does. The LL policy is the stage-1 pi (`--stage1`), the one HORIBLe-VRN uses.
+
+    python hbcq.py --dataset mediocre.npz --stage1 runs/stage1_init-mediocre-s0/checkpoint.pt
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+import tyro
+from tqdm import trange
+
+import common
+
+ALGORITHM = "hbcq"
+
+
+@dataclass
+class Args(common.BCQArgs):
+    init_from_stage1: bool = False
+    """start Q from the stage-1 HL weights (as stage 2 does) instead of a random initialisation"""
+
+
+def main(args: Args) -> None:
+    if args.eval_only:
+        return common.eval_only(args, {ALGORITHM})
+    if args.stage1 is None:
+        common.exit_with_error("--stage1 PATH (a horible_stage1.py checkpoint) is required")
+    common.seed_everything(args.seed)
+    device = common.train_device(args)
+    entry = common.load_checkpoint_or_exit(args.stage1, {"stage1", "stage1_init"})["policy"]
+    ll = common.build_network(entry["ll"]).to(device).requires_grad_(False)
+    q = common.build_network(entry["hl"]) if args.init_from_stage1 else common.VRN()
+    q = q.to(device).train()
+    target = copy.deepcopy(q).requires_grad_(False)
+    imitation = common.VRN().to(device)
+    segments = common.hl_dataset(common.load_dataset_or_exit(args.dataset), args.gamma)
+    labels = torch.as_tensor(segments.labels, device=device)
+
+    optimizer = torch.optim.Adam([*q.parameters(), *imitation.parameters()], lr=args.learning_rate)
+    run = common.Run(ALGORITHM, args)
+    rng = np.random.default_rng(args.seed)
+
+    for iteration in trange(1, args.iterations + 1, desc=run.algorithm, mininterval=2):
+        index = rng.integers(len(segments), size=args.batch_size)
+        z, z_next, rewards, discounts, dones = common.hl_transitions(segments, index, device)
+        with torch.no_grad():
+            y = common.bcq_target(q.scores(z_next), target.scores(z_next),
+                                  imitation.scores(z_next), rewards, discounts, dones,
+                                  args.threshold)  # Eq. (13)-(14)
+        q_labelled = q.scores(z).gather(1, labels[index, None])[:, 0]
+        td_loss = F.huber_loss(q_labelled, y)  # Eq. (17)
+        imitation_loss = F.cross_entropy(imitation.scores(z), labels[index])  # generative model
+        optimizer.zero_grad()
+        (td_loss + imitation_loss).backward()
+        optimizer.step()
+        common.polyak_update(target, q, args.tau)
+        if iteration % 100 == 0:
+            run.log(iteration, {"losses/td": td_loss.item(),
+                                "losses/imitation": imitation_loss.item(),
+                                "charts/q_mean": q_labelled.mean().item()})
+        if iteration % args.eval_every == 0 or iteration == args.iterations:
+            q.eval()
+            imitation.eval()
+            run.evaluate(iteration, common.hierarchical_policy(q, ll, imitation, args.threshold))
+            q.train()
+            imitation.train()
+    run.finish(common.hierarchical_entry(q, ll, imitation, args.threshold))
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))

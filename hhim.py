@@ -1,0 +1,75 @@
+"""Heuristic Hierarchical Imitation (HHIM), the "HHIM" row of Table 1 (Sect. 5.3, Eq. 15-16).
+
+Each HL segment gets the heuristic label o-bar: the direction of its tile change (common.HLData
+.labels). Behavioural cloning then fits the Soft-VRN HL policy omega(o | z^I) to the labels
+(Eq. 15) and the LL Gaussian MLP pi(a | s, z_sg) to the segment's actions towards the sub-goal tile
+of its label (Eq. 16). Its checkpoint initialises stage 1 (Alg. 2, stage 0.5; `--init` of
+horible_stage1.py), for which the paper runs 2500 iterations instead of the default 10000.
+
+    python hhim.py --dataset optimal.npz
+    python hhim.py --dataset optimal.npz --iterations 2500 --out runs/hhim-init-optimal-s0
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+import tyro
+from tqdm import trange
+
+import common
+
+ALGORITHM = "hhim"
+
+
+@dataclass
+class Args(common.TrainArgs):
+    iterations: int = 10000
+    """gradient steps (the paper: 10000 for the HHIM row, 2500 as the init of stage 1)"""
+    batch_size: int = 256
+    """HL segments per gradient step (each with up to H LL steps)"""
+    learning_rate: float = 3e-4
+    """Adam learning rate of both levels"""
+
+
+def main(args: Args) -> None:
+    if args.eval_only:
+        return common.eval_only(args, {ALGORITHM})
+    common.seed_everything(args.seed)
+    device = common.train_device(args)
+    segments = common.hl_dataset(common.load_dataset_or_exit(args.dataset))
+    labels = torch.as_tensor(segments.labels, device=device)
+
+    hl, ll = common.VRN().to(device), common.GaussianMLP().to(device)
+    optimizer = torch.optim.Adam([*hl.parameters(), *ll.parameters()], lr=args.learning_rate)
+    run = common.Run(ALGORITHM, args)
+    rng = np.random.default_rng(args.seed)
+
+    for iteration in trange(1, args.iterations + 1, desc=run.algorithm, mininterval=2):
+        index = rng.integers(len(segments), size=args.batch_size)
+        z = torch.as_tensor(segments.z_start(index), device=device)
+        hl_loss = F.cross_entropy(hl.scores(z), labels[index])  # Eq. (15)
+        features, actions, mask = segments.ll_inputs(index)
+        labelled = features[np.arange(len(index)), segments.labels[index]]  # sub-goal of o-bar
+        log_pi = ll.log_prob(torch.as_tensor(actions, device=device),
+                             torch.as_tensor(labelled, device=device))
+        mask = torch.as_tensor(mask, device=device)
+        ll_loss = -torch.where(mask, log_pi, 0.0).sum(-1).mean()  # Eq. (16), per segment
+        optimizer.zero_grad()
+        (hl_loss + ll_loss).backward()
+        optimizer.step()
+        if iteration % 100 == 0:
+            run.log(iteration, {"losses/hl_cross_entropy": hl_loss.item(),
+                                "losses/ll_nll": ll_loss.item()})
+        if iteration % args.eval_every == 0 or iteration == args.iterations:
+            run.evaluate(iteration, common.hierarchical_policy(hl.eval(), ll.eval()))
+            hl.train()
+            ll.train()
+    run.finish(common.hierarchical_entry(hl, ll))
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))

@@ -1,0 +1,114 @@
+"""HORIBLe-VRN stage 1: hierarchical imitation by EM (Sect. 4.3, Alg. 2 lines 1-12).
+
+The HL actions o_{h_i} of the segments are latent. Each iteration samples a batch of segments,
+computes their posteriors p(o | D_{h_i}, Theta^old) by Eq. (4) under the current parameters (the
+E-step), and takes one Adam step on the posterior-weighted log-likelihoods of the Soft-VRN HL
+policy (Eq. 8, every k_HL iterations) and of the LL policy (Eq. 9, every k_LL iterations).
+`--init` starts from an HHIM checkpoint ("Stage 1 w init", Alg. 2 stage 0.5), otherwise from a
+random initialisation ("Stage 1"). As a diagnostic only, each evaluation reports how often the
+posterior's argmax is the expert's HL action (`expert_options`, never trained on), also up to
+the best permutation of the options.
+
+    python hhim.py --dataset optimal.npz --iterations 2500 --out runs/hhim-init-optimal-s0
+    python horible_stage1.py --dataset optimal.npz --init runs/hhim-init-optimal-s0/checkpoint.pt
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import tyro
+from tqdm import tqdm, trange
+
+import common
+
+ALGORITHMS = {False: "stage1", True: "stage1_init"}  # keyed by whether --init is given
+
+
+@dataclass
+class Args(common.TrainArgs):
+    init: str | None = None
+    """an hhim.py checkpoint whose HL and LL weights initialise Theta (default: random init)"""
+    batch_size: int = 256
+    """HL segments per iteration (each with up to H LL steps)"""
+    learning_rate_hl: float = 3e-4
+    """Adam learning rate alpha_HL of the HL VRN"""
+    learning_rate_ll: float = 3e-4
+    """Adam learning rate alpha_LL of the LL MLP"""
+    k_hl: int = 1
+    """an HL gradient step every k_HL iterations (Alg. 2, l. 4)"""
+    k_ll: int = 1
+    """an LL gradient step every k_LL iterations (Alg. 2, l. 7)"""
+    accuracy_segments: int = 20000
+    """size of the fixed random subset of segments on which the option recovery is measured"""
+
+
+def option_recovery(hl: common.VRN, ll: common.GaussianMLP, segments: common.HLData,
+                    index: np.ndarray) -> dict:
+    """Diagnostics: agreement of the posterior's argmax (Eq. 4) with the expert's HL actions."""
+    predicted = common.segment_posteriors(hl, ll, segments, index).argmax(axis=1)
+    expert = segments.expert_options[index]
+    best, permutation = common.best_permutation_accuracy(predicted, expert)
+    return {"option_accuracy": float((predicted == expert).mean()),
+            "option_accuracy_best_permutation": best, "best_permutation": list(permutation)}
+
+
+def main(args: Args) -> None:
+    if args.eval_only:
+        return common.eval_only(args, set(ALGORITHMS.values()))
+    common.seed_everything(args.seed)
+    device = common.train_device(args)
+    torch.set_flush_denormal(True)  # posteriors of ~1e-40 (denormals) slow the LL backward 2x
+    if args.init is None:
+        hl, ll = common.VRN(), common.GaussianMLP()
+    else:
+        entry = common.load_checkpoint_or_exit(args.init, {"hhim"})["policy"]
+        hl, ll = common.build_network(entry["hl"]), common.build_network(entry["ll"])
+    hl, ll = hl.to(device).train(), ll.to(device).train()
+    segments = common.hl_dataset(common.load_dataset_or_exit(args.dataset))
+    accuracy_index = np.random.default_rng(common.EVAL_SEED).choice(
+        len(segments), size=min(args.accuracy_segments, len(segments)), replace=False)
+
+    optimizer_hl = torch.optim.Adam(hl.parameters(), lr=args.learning_rate_hl)
+    optimizer_ll = torch.optim.Adam(ll.parameters(), lr=args.learning_rate_ll)
+    run = common.Run(ALGORITHMS[args.init is not None], args)
+    rng = np.random.default_rng(args.seed)
+
+    for iteration in trange(1, args.iterations + 1, desc=run.algorithm, mininterval=2):
+        index = rng.integers(len(segments), size=args.batch_size)  # Alg. 2, l. 3
+        log_omega, log_pi, mask = common.segment_log_likelihoods(hl, ll, segments, index)
+        with torch.no_grad():
+            posterior = common.option_posterior(log_omega, log_pi, mask)  # Eq. (4), Theta^old
+        hl_loss = -(posterior * log_omega).sum(-1).mean()  # Eq. (8)
+        segment_log_pi = torch.where(mask[:, None], log_pi, 0.0).sum(-1)  # (B, O)
+        ll_loss = -(posterior * segment_log_pi).sum(-1).mean()  # Eq. (9)
+        optimizer_hl.zero_grad()
+        optimizer_ll.zero_grad()
+        (hl_loss + ll_loss).backward()
+        if iteration % args.k_hl == 0:
+            optimizer_hl.step()  # Alg. 2, l. 5
+        if iteration % args.k_ll == 0:
+            optimizer_ll.step()  # Alg. 2, l. 8; Theta^old <- Theta^D (l. 10) by the next E-step
+        if iteration % 100 == 0:
+            run.log(iteration, {"losses/hl_nll": hl_loss.item(), "losses/ll_nll": ll_loss.item(),
+                                "charts/posterior_max": posterior.max(-1).values.mean().item()})
+        if iteration % args.eval_every == 0 or iteration == args.iterations:
+            hl.eval()
+            ll.eval()
+            run.evaluate(iteration, common.hierarchical_policy(hl, ll))
+            recovery = option_recovery(hl, ll, segments, accuracy_index)
+            run.log(iteration, {f"diagnostics/{k}": v for k, v in recovery.items()
+                                if k != "best_permutation"})
+            tqdm.write(f"[{run.algorithm}] iteration {iteration}: option recovery "
+                       f"{recovery['option_accuracy']:.3f}, best permutation "
+                       f"{recovery['option_accuracy_best_permutation']:.3f} "
+                       f"{recovery['best_permutation']}")
+            hl.train()
+            ll.train()
+    run.finish(common.hierarchical_entry(hl, ll), **recovery)
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
