@@ -823,6 +823,13 @@ def load_policy(path: str) -> Policy:
     return policy_from_entry(load_checkpoint(path)["policy"])
 
 
+def stage1_entry_or_exit(path: str | None) -> dict:
+    """The policy entry of a horible_stage1.py checkpoint (`--stage1` of stage 2 and HBCQ)."""
+    if path is None:
+        exit_with_error("--stage1 PATH (a horible_stage1.py checkpoint) is required")
+    return load_checkpoint_or_exit(path, {"stage1", "stage1_init"})["policy"]
+
+
 def load_checkpoint_or_exit(path: str, algorithms=None) -> dict:
     try:
         return load_checkpoint(path, algorithms)

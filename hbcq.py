@@ -36,11 +36,9 @@ class Args(common.BCQArgs):
 def main(args: Args) -> None:
     if args.eval_only:
         return common.eval_only(args, {ALGORITHM})
-    if args.stage1 is None:
-        common.exit_with_error("--stage1 PATH (a horible_stage1.py checkpoint) is required")
+    entry = common.stage1_entry_or_exit(args.stage1)
     common.seed_everything(args.seed)
     device = common.train_device(args)
-    entry = common.load_checkpoint_or_exit(args.stage1, {"stage1", "stage1_init"})["policy"]
     ll = common.build_network(entry["ll"]).to(device).requires_grad_(False)
     q = common.build_network(entry["hl"]) if args.init_from_stage1 else common.VRN()
     q = q.to(device).train()

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import subprocess
 import sys
 import time
@@ -42,14 +43,16 @@ ROWS = {
 PRESETS = {
     "quick": (1, {"flat": 2000, "hierarchical": 1500, "init": 500, "refinement": 1500}, 2, 5),
     "paper": (10, {"flat": 10000, "hierarchical": 10000, "init": 2500, "refinement": 10000}, 4, 10),
+    "smoke": (1, {"flat": 4, "hierarchical": 4, "init": 4, "refinement": 4}, 1, 1),  # for tests
 }
 
 
 @dataclass
 class Args:
-    preset: Literal["quick", "paper"] = "paper"
+    preset: Literal["quick", "paper", "smoke"] = "paper"
     """quick: 1 seed, short runs, 5 evaluation episodes per layout; paper: 10 seeds, the paper's
-    iteration counts (10000; 2500 for the HHIM initialisation of stage 1)"""
+    iteration counts (10000; 2500 for the HHIM initialisation of stage 1); smoke: 4 iterations
+    (a check that everything runs, used by the tests)"""
     seeds: int | None = None
     """override the preset's number of seeds"""
     results: str = "results"
@@ -62,8 +65,8 @@ class Args:
     """run the jobs on this Dask scheduler address instead ("local": an in-process cluster)"""
     table_only: bool = False
     """only rebuild the tables and plots from the finished runs"""
-    extra: tuple[str, ...] = ()
-    """extra arguments for every training job (e.g. --extra --batch-size 32, for tests)"""
+    extra: str = ""
+    """extra arguments for every training job, one string (e.g. --extra="--batch-size 32")"""
 
 
 @dataclass
@@ -93,7 +96,7 @@ def build_jobs(args: Args) -> list[Job]:
                 n = iterations[kind]
                 command += ["--dataset", path, "--seed", str(seed), "--iterations", str(n),
                             "--eval-every", str(max(1, n // eval_divisor)),
-                            "--eval-episodes", str(eval_episodes), "--out", out, *args.extra]
+                            "--eval-episodes", str(eval_episodes), "--out", out, *shlex.split(args.extra)]
                 jobs.append(Job(f"{name}-{dataset}-s{seed}", command,
                                 os.path.join(out, "results.json"),
                                 [f"data-{dataset}"] + ([f"{needs}-{dataset}-s{seed}"] if needs else [])))

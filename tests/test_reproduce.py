@@ -106,3 +106,25 @@ def test_dask_local_cluster_runs_the_same_jobs(tmp_path):
             jobs, lambda job: client.submit(reproduce.run_job, job, pure=False), 0.05)
     assert status == {"a": "done", "b": "done", "bad": "failed"}
     assert log.read_text().split().index("a") < log.read_text().split().index("b")
+
+
+def test_tiny_end_to_end_run(tiny_dataset, tmp_path):
+    """Every row on both datasets (the tiny dataset stands in for both) with 4 iterations."""
+    from conftest import run_script
+    data_dir = tmp_path / "data"
+    data_dir.mkdir()
+    for quality in reproduce.DATASETS:
+        (data_dir / f"{quality}.npz").write_bytes(open(tiny_dataset, "rb").read())
+    results = tmp_path / "results"
+    command = ["reproduce.py", "--preset", "smoke", "--results", str(results), "--data-dir",
+               str(data_dir), "--workers", "2", "--extra=--batch-size 8"]
+    result = run_script(*command, timeout=600)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "20 jobs, 2 already done, 18 to run" in result.stdout
+    assert "FAILED" not in result.stdout and "did not finish" not in result.stdout
+    table = (results / "table1.md").read_text()
+    for row in reproduce.ROWS:
+        assert f"| {row} | " in table and f"| {row} | - " not in table
+    assert (results / "table1.png").exists() and (results / "curves.png").exists()
+    again = run_script(*command, timeout=600)  # resumes: nothing left to run
+    assert "20 jobs, 20 already done, 0 to run" in again.stdout
