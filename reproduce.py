@@ -181,9 +181,12 @@ def compare(table, a, b, dataset, setting) -> str:
         return f"{a} vs {b} ({dataset}, {setting}): missing runs"
     (ma, sa), (mb, sb) = table[a, dataset]["best"][setting], table[b, dataset]["best"][setting]
     diff, se = ma - mb, float(np.hypot(sa, sb))
+    where = f"{a} - {b} ({dataset}, {setting[-1]})"
+    if min(table[a, dataset]["seeds"], table[b, dataset]["seeds"]) < 2:
+        return f"{where}: {diff:+.3f}, one seed only: no standard error, no verdict"
     verdict = "holds" if diff > 2 * se and diff > 0 else ("reversed" if diff < -2 * se else
                                                            "not significant")
-    return f"{a} - {b} ({dataset}, {setting[-1]}): {diff:+.3f} +- {se:.3f}: {verdict}"
+    return f"{where}: {diff:+.3f} +- {se:.3f}: {verdict}"
 
 
 def verdicts(table) -> list[str]:

@@ -88,6 +88,10 @@ def test_table_and_verdicts_are_computed_from_the_runs(tmp_path):
     line = reproduce.compare(table, "BC VRN", "BC", "optimal", "setting_3")
     assert "+0.600 +- 0.071: holds" in line
     assert "missing runs" in reproduce.compare(table, "HHIM", "BC", "optimal", "setting_3")
+    _fake_run(runs, "hhim", "optimal", 0, [0.5] * 3, [0.5] * 3)
+    table = reproduce.aggregate(str(runs))
+    assert "+0.350, one seed only: no standard error, no verdict" in reproduce.compare(
+        table, "BC VRN", "HHIM", "optimal", "setting_3")
     report = reproduce.write_report(reproduce.Args(results=str(tmp_path), table_only=True), 1.0)
     assert "| BC VRN | 0.850 +- 0.050 [0.984 +- 0.003]" in report
     assert (tmp_path / "table1.md").exists() and (tmp_path / "table1.png").exists()
