@@ -215,8 +215,9 @@ def write_report(args: Args, seconds: float) -> str:
     text = [f"# Table 1, reproduced\n\nCommand: `{command}`; {'/'.join(map(str, seeds))} seeds "
             f"per row; wall time of this invocation {seconds / 60:.1f} min, sum of the training "
             f"runs' wall times {run_minutes:.1f} min; machine: {os.cpu_count()} CPU cores, no GPU "
-            f"used. Cells: mean +- standard error over seeds of the success rate (120 episodes per "
-            f"setting and seed); [the paper's value].\n"]
+            f"used. Cells: mean +- standard error over seeds of the success rate (12 layouts x "
+            f"--eval-episodes per setting and seed: 120 for the paper preset, 60 for quick); "
+            f"[the paper's value].\n"]
     for kind in ("best", "last"):
         text.append(f"\n## {kind.capitalize()} policies\n\n{header}")
         for row in ROWS:
