@@ -927,7 +927,8 @@ def hl_dataset(data: dict, gamma: float = 0.99, horizon: int = H) -> HLData:
     maps = dataset_maps(data)
     start_tiles = tiles_of(observations[starts, :2])
     end_states = next_observations[last]
-    z_start = vrn_input(observations[starts], maps, episodes)
+    neighbours = start_tiles[:, None, :] + DIRECTIONS[None] + PAD  # (S, O, 2) in padded maps
+    start_priors = maps.prior[episodes[:, None], neighbours[..., 0], neighbours[..., 1]]
     return HLData(
         steps=steps, mask=mask, episodes=episodes, start_states=observations[starts],
         end_states=end_states, start_tiles=start_tiles,
@@ -935,7 +936,7 @@ def hl_dataset(data: dict, gamma: float = 0.99, horizon: int = H) -> HLData:
         discounts=(gamma ** lengths).astype(np.float32),
         dones=data["terminals"][last].astype(np.float32),
         labels=heuristic_labels(start_tiles, tiles_of(end_states[:, :2]), episodes,
-                                readout(torch.as_tensor(z_start[:, 1])).numpy()),
+                                start_priors),
         expert_options=data["expert_options"][starts], maps=maps, observations=observations,
         actions=data["actions"])
 

@@ -56,6 +56,47 @@ class Critic(nn.Module):
         return self.q1(x)[:, 0], self.q2(x)[:, 0]
 
 
+class TD3BC:
+    """Actor, twin critic, their targets and optimisers; `update` is one TD3+BC iteration."""
+
+    def __init__(self, args: Args, feature_mean: torch.Tensor, feature_std: torch.Tensor):
+        self.args = args
+        self.actor = common.DeterministicMLP().to(feature_mean.device)
+        self.actor.feature_mean.copy_(feature_mean)
+        self.actor.feature_std.copy_(feature_std)
+        self.critic = Critic(feature_mean, feature_std).to(feature_mean.device)
+        self.actor_target, self.critic_target = copy.deepcopy(self.actor), copy.deepcopy(self.critic)
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=args.learning_rate)
+        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=args.learning_rate)
+        self.actor_loss = torch.zeros(())
+
+    def update(self, batch: dict, iteration: int) -> dict:
+        args = self.args
+        with torch.no_grad():  # clipped double-Q target with target policy smoothing
+            noise = (torch.randn_like(batch["actions"]) * args.policy_noise).clamp(
+                -args.noise_clip, args.noise_clip)
+            next_actions = (self.actor_target(batch["next_features"]) + noise).clamp(-1.0, 1.0)
+            target_q = torch.min(*self.critic_target(batch["next_features"], next_actions))
+            target_q = batch["rewards"] + args.gamma * batch["not_dones"] * target_q
+        q1, q2 = self.critic(batch["features"], batch["actions"])
+        critic_loss = F.mse_loss(q1, target_q) + F.mse_loss(q2, target_q)
+        self.critic_optimizer.zero_grad()
+        critic_loss.backward()
+        self.critic_optimizer.step()
+
+        if iteration % args.policy_delay == 0:
+            policy_actions = self.actor(batch["features"])
+            q = self.critic(batch["features"], policy_actions)[0]
+            lam = args.alpha / q.abs().mean().detach()
+            self.actor_loss = -lam * q.mean() + F.mse_loss(policy_actions, batch["actions"])
+            self.actor_optimizer.zero_grad()
+            self.actor_loss.backward()
+            self.actor_optimizer.step()
+            common.polyak_update(self.critic_target, self.critic, args.tau)
+            common.polyak_update(self.actor_target, self.actor, args.tau)
+        return {"losses/critic": critic_loss, "losses/actor": self.actor_loss, "values/q": q1.mean()}
+
+
 def main(args: Args) -> None:
     if args.eval_only:
         return common.eval_only(args, {"td3_bc"})
@@ -69,51 +110,20 @@ def main(args: Args) -> None:
     tensors = {k: torch.as_tensor(v, device=device) for k, v in {
         "features": features, "next_features": next_features, "actions": data["actions"],
         "rewards": data["rewards"], "not_dones": 1.0 - data["terminals"].astype(np.float32)}.items()}
-    feature_mean = torch.as_tensor(features.mean(axis=0), device=device)
-    feature_std = torch.as_tensor(features.std(axis=0) + 1e-3, device=device)
-
-    actor = common.DeterministicMLP().to(device)
-    actor.feature_mean.copy_(feature_mean)
-    actor.feature_std.copy_(feature_std)
-    critic = Critic(feature_mean, feature_std).to(device)
-    actor_target, critic_target = copy.deepcopy(actor), copy.deepcopy(critic)
-    actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.learning_rate)
-    critic_optimizer = torch.optim.Adam(critic.parameters(), lr=args.learning_rate)
+    agent = TD3BC(args, torch.as_tensor(features.mean(axis=0), device=device),
+                  torch.as_tensor(features.std(axis=0) + 1e-3, device=device))
     run = common.Run("td3_bc", args)
     rng = np.random.default_rng(args.seed)
 
     for iteration in trange(1, args.iterations + 1, desc=run.algorithm, mininterval=2):
         index = torch.as_tensor(rng.integers(len(features), size=args.batch_size), device=device)
-        batch = {k: v[index] for k, v in tensors.items()}
-        with torch.no_grad():  # clipped double-Q target with target policy smoothing
-            noise = (torch.randn_like(batch["actions"]) * args.policy_noise).clamp(
-                -args.noise_clip, args.noise_clip)
-            next_actions = (actor_target(batch["next_features"]) + noise).clamp(-1.0, 1.0)
-            target_q = torch.min(*critic_target(batch["next_features"], next_actions))
-            target_q = batch["rewards"] + args.gamma * batch["not_dones"] * target_q
-        q1, q2 = critic(batch["features"], batch["actions"])
-        critic_loss = F.mse_loss(q1, target_q) + F.mse_loss(q2, target_q)
-        critic_optimizer.zero_grad()
-        critic_loss.backward()
-        critic_optimizer.step()
-
-        if iteration % args.policy_delay == 0:
-            policy_actions = actor(batch["features"])
-            q = critic(batch["features"], policy_actions)[0]
-            lam = args.alpha / q.abs().mean().detach()
-            actor_loss = -lam * q.mean() + F.mse_loss(policy_actions, batch["actions"])
-            actor_optimizer.zero_grad()
-            actor_loss.backward()
-            actor_optimizer.step()
-            common.polyak_update(critic_target, critic, args.tau)
-            common.polyak_update(actor_target, actor, args.tau)
+        losses = agent.update({k: v[index] for k, v in tensors.items()}, iteration)
         if iteration % 100 == 0:
-            run.log(iteration, {"losses/critic": critic_loss.item(), "losses/actor": actor_loss.item(),
-                                "values/q": q1.mean().item()})
+            run.log(iteration, {k: v.item() for k, v in losses.items()})
         if iteration % args.eval_every == 0 or iteration == args.iterations:
-            run.evaluate(iteration, common.FlatPolicy(actor.eval()))
-            actor.train()
-    run.finish(common.flat_entry(actor))
+            run.evaluate(iteration, common.FlatPolicy(agent.actor.eval()))
+            agent.actor.train()
+    run.finish(common.flat_entry(agent.actor))
 
 
 if __name__ == "__main__":

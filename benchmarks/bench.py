@@ -222,48 +222,18 @@ def _bc_step(make, batch):
 
 
 def _td3_bc_step(batch):
-    """One td3_bc.py iteration (its Critic, common.DeterministicMLP, its default Args): a
-    clipped double-Q critic update, every `policy_delay`-th iteration the actor and targets."""
-    import copy
-
-    import torch.nn.functional as F
-
+    """One td3_bc.py iteration: `td3_bc.TD3BC.update` with its default Args (a clipped
+    double-Q critic update, every `policy_delay`-th iteration the actor and targets)."""
     import td3_bc
 
-    args = td3_bc.Args()
-    actor = common.DeterministicMLP()
-    critic = td3_bc.Critic(torch.zeros(common.FEATURE_DIM), torch.ones(common.FEATURE_DIM))
-    actor_target, critic_target = copy.deepcopy(actor), copy.deepcopy(critic)
-    actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.learning_rate)
-    critic_optimizer = torch.optim.Adam(critic.parameters(), lr=args.learning_rate)
+    agent = td3_bc.TD3BC(td3_bc.Args(), torch.zeros(common.FEATURE_DIM),
+                         torch.ones(common.FEATURE_DIM))
     count = {"iteration": 0}
+    keys = ("features", "next_features", "z", "actions", "rewards", "not_dones")
 
     def step(index):
-        features, next_features, _, actions, rewards, not_dones = batch(index, False)
-        with torch.no_grad():
-            noise = (torch.randn_like(actions) * args.policy_noise).clamp(-args.noise_clip,
-                                                                          args.noise_clip)
-            next_actions = (actor_target(next_features) + noise).clamp(-1.0, 1.0)
-            target_q = rewards + args.gamma * not_dones * torch.min(
-                *critic_target(next_features, next_actions))
-        q1, q2 = critic(features, actions)
-        critic_loss = F.mse_loss(q1, target_q) + F.mse_loss(q2, target_q)
-        critic_optimizer.zero_grad()
-        critic_loss.backward()
-        critic_optimizer.step()
         count["iteration"] += 1
-        if count["iteration"] % args.policy_delay == 0:
-            policy_actions = actor(features)
-            q = critic(features, policy_actions)[0]
-            actor_loss = (-args.alpha / q.abs().mean().detach() * q.mean()
-                          + F.mse_loss(policy_actions, actions))
-            actor_optimizer.zero_grad()
-            actor_loss.backward()
-            actor_optimizer.step()
-            with torch.no_grad():  # Polyak averaging of the targets
-                for target, online in ((critic_target, critic), (actor_target, actor)):
-                    for t, p in zip(target.parameters(), online.parameters()):
-                        t.lerp_(p, args.tau)
+        agent.update(dict(zip(keys, batch(index, False))), count["iteration"])
 
     return step
 
