@@ -255,9 +255,9 @@ def plot(table, paper, results_dir) -> None:
             ax.bar(x + 0.2, [paper[r][3 * d + s][0] for r in rows], 0.4, alpha=0.5, label="paper")
             ax.set_xticks(x, rows, rotation=45, ha="right", fontsize=8)
             ax.set_title(f"{dataset}, setting {s + 1}")
-    axes[0, 0].legend()
+    fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="upper center", ncol=2)
     axes[0, 0].set_ylabel("success rate (best policy)")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.95))
     fig.savefig(os.path.join(results_dir, "table1.png"), dpi=100)
     fig, axes = plt.subplots(2, 3, figsize=(15, 8), sharey=True)
     for (row, dataset), entry in table.items():
