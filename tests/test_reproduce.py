@@ -92,6 +92,15 @@ def test_table_and_verdicts_are_computed_from_the_runs(tmp_path):
     table = reproduce.aggregate(str(runs))
     assert "+0.350, one seed only: no standard error, no verdict" in reproduce.compare(
         table, "BC VRN", "HHIM", "optimal", "setting_3")
+    for seed in (1, 2):  # HHIM at 0.5 on every seed, BC at 0.2/0.3: spread in BC only
+        _fake_run(runs, "hhim", "optimal", seed, [0.5] * 3, [0.5] * 3)
+    _fake_run(runs, "bc", "optimal", 2, [0.25] * 3, [0.25] * 3)
+    for seed in range(3):  # stage 1 w init at 0.6 on every seed: no spread in either row
+        _fake_run(runs, "stage1_init", "optimal", seed, [0.6] * 3, [0.6] * 3)
+    table = reproduce.aggregate(str(runs))
+    assert "+0.250 +- 0.029: holds" in reproduce.compare(table, "HHIM", "BC", "optimal", "setting_3")
+    assert "+0.100 +- 0.000, no spread over seeds: no verdict" in reproduce.compare(
+        table, "Stage 1, w init", "HHIM", "optimal", "setting_3")
     report = reproduce.write_report(reproduce.Args(results=str(tmp_path), table_only=True), 1.0)
     assert "| BC VRN | 0.850 +- 0.050 [0.984 +- 0.003]" in report
     assert (tmp_path / "table1.md").exists() and (tmp_path / "table1.png").exists()
