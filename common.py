@@ -256,6 +256,13 @@ def _crops(padded: np.ndarray, tiles: np.ndarray, size: int, episodes: np.ndarra
     return padded[episodes[:, None, None], rows, cols]
 
 
+def _neighbours(padded: np.ndarray, tiles: np.ndarray, offsets: np.ndarray,
+                episodes: np.ndarray) -> np.ndarray:
+    """(B, K) entries of padded maps (E, 31, 31) at each tile plus each of the K offsets (di, dj)."""
+    cells = tiles[:, None, :] + offsets[None] + PAD
+    return padded[episodes[:, None], cells[..., 0], cells[..., 1]]
+
+
 def vrn_input(states: np.ndarray, maps: EpisodeMaps, episodes=None) -> np.ndarray:
     """z^I (B, 6, 7, 7): layout crop, prior crop, theta, xdot, ydot, thetadot broadcast (Sect. 5.1).
 
@@ -287,9 +294,7 @@ def ll_features(states: np.ndarray, target_tiles: np.ndarray, maps: EpisodeMaps,
     tiles = tiles_of(states[:, :2])
     offset = states[:, :2] - (tiles + 0.5)
     target = (np.asarray(target_tiles) + 0.5) - states[:, :2]
-    rows = tiles[:, 0, None] + NEIGHBOURS_8[None, :, 0] + PAD
-    cols = tiles[:, 1, None] + NEIGHBOURS_8[None, :, 1] + PAD
-    occupancy = maps.walls[episodes[:, None], rows, cols]
+    occupancy = _neighbours(maps.walls, tiles, NEIGHBOURS_8, episodes)
     theta = states[:, 2:3]
     return np.concatenate([offset, np.cos(theta), np.sin(theta), states[:, 3:6], target, occupancy],
                           axis=1).astype(np.float32)
@@ -927,8 +932,7 @@ def hl_dataset(data: dict, gamma: float = 0.99, horizon: int = H) -> HLData:
     maps = dataset_maps(data)
     start_tiles = tiles_of(observations[starts, :2])
     end_states = next_observations[last]
-    neighbours = start_tiles[:, None, :] + DIRECTIONS[None] + PAD  # (S, O, 2) in padded maps
-    start_priors = maps.prior[episodes[:, None], neighbours[..., 0], neighbours[..., 1]]
+    start_priors = _neighbours(maps.prior, start_tiles, DIRECTIONS, episodes)
     return HLData(
         steps=steps, mask=mask, episodes=episodes, start_states=observations[starts],
         end_states=end_states, start_tiles=start_tiles,

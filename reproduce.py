@@ -186,8 +186,7 @@ def compare(table, a, b, dataset, setting) -> str:
         return f"{where}: {diff:+.3f}, one seed only: no standard error, no verdict"
     if se == 0 and diff != 0:  # every seed scored alike: 2 SE would call any difference real
         return f"{where}: {diff:+.3f} +- 0.000, no spread over seeds: no verdict"
-    verdict = "holds" if diff > 2 * se and diff > 0 else ("reversed" if diff < -2 * se else
-                                                           "not significant")
+    verdict = "holds" if diff > 2 * se else "reversed" if diff < -2 * se else "not significant"
     return f"{where}: {diff:+.3f} +- {se:.3f}: {verdict}"
 
 
