@@ -549,6 +549,7 @@ HIDDEN = 256  # width of the two hidden layers of every MLP
 VRN_CHANNELS = 32  # hidden channels of the VRN's 3x3 convolutions
 VRN_LAYERS = 3  # 3x3 convolution layers of the VRN trunk (receptive field = the 7 x 7 crop)
 LOG_STD_RANGE = (-5.0, 2.0)
+VALUE_SCALE = 10.0  # output scale of the non-residual VRN: discounted HL returns lie in [-100, 0]
 CENTRE = CROP // 2
 READOUT = [(CENTRE + di, CENTRE + dj) for di, dj in DIRECTIONS]  # N, E, S, W neighbour cells
 
@@ -600,20 +601,49 @@ class GaussianMLP(Network):
         return self(features, z)[0]
 
 
+class SquashedGaussianMLP(GaussianMLP):
+    """The collector's SAC LL (train_collector.py): a = tanh(u), u ~ N(mean, std) from the same
+    MLP as GaussianMLP. Acting takes tanh(mean), so the actions it records lie in (-1, 1), where
+    the learners' plain Gaussian models them."""
+
+    def sample(self, features):
+        """A reparameterised action and its log density (tanh change of variables)."""
+        mean, log_std = self(features)
+        u = mean + log_std.exp() * torch.randn_like(mean)
+        log_prob = gaussian_log_prob(mean, log_std, u)
+        # log |d tanh(u) / du| = 2 (log 2 - u - softplus(-2u)), numerically stable
+        log_prob = log_prob - (2 * (np.log(2) - u - nn.functional.softplus(-2 * u))).sum(-1)
+        return torch.tanh(u), log_prob
+
+    def mean_action(self, features, z=None):
+        return torch.tanh(self(features)[0])
+
+    def log_prob(self, actions, features, z=None):
+        raise NotImplementedError("the learners model recorded actions with GaussianMLP")
+
+
 class VRN(Network):
     """The Value Refinement Network (Sect. 3.3): z^I (B, 6, 7, 7) -> a refined 7 x 7 value map.
 
-    3x3 convolutions (same padding) over z^I, whose prior channel they see relative to the
-    agent's tile value (a plan reads alike wherever the goal is), give a correction that is added
-    to the prior crop (residual refinement). The values at the centre's N/E/S/W neighbours are
-    the 4 HL action scores: softmax = the Soft-VRN policy omega(o | z^I) (which the tile value
-    does not change), the scores themselves = Q(z^I, o) in stage 2, where the prior's values
-    carry how far the goal is.
+    The values at the centre's N/E/S/W neighbours are the 4 HL action scores: softmax = the
+    Soft-VRN policy omega(o | z^I), the scores themselves = Q(z^I, o) (stage 2, the collector's
+    DQN). 3x3 convolutions (same padding) see the prior channel relative to the agent's tile value
+    v (a plan reads alike wherever the goal is). Two forms:
+
+    - `residual=False` (Sect. 3.3 as printed): the prior crop is an input channel (relative, in
+      units of PRIOR_CLIP) beside v / GRID broadcast (how far the goal is), and the refined map
+      is the network's output times `value_scale`, on the scale of discounted per-step returns.
+      Nothing wires the untrained network's argmax to the prior's.
+    - `residual=True`: a learned correction added to the prior crop. Its untrained argmax is
+      already the prior's best neighbour, and Q only sees the prior's 1-per-tile scale.
     """
 
-    def __init__(self, channels: int = VRN_CHANNELS, layers: int = VRN_LAYERS):
-        super().__init__(channels=channels, layers=layers)
-        convs = [nn.Conv2d(6, channels, 3, padding=1), nn.ReLU()]
+    def __init__(self, channels: int = VRN_CHANNELS, layers: int = VRN_LAYERS,
+                 residual: bool = True, value_scale: float = VALUE_SCALE):
+        super().__init__(channels=channels, layers=layers, residual=residual,
+                         value_scale=value_scale)
+        self.residual, self.value_scale = residual, value_scale
+        convs = [nn.Conv2d(6 if residual else 7, channels, 3, padding=1), nn.ReLU()]
         for _ in range(layers - 1):
             convs += [nn.Conv2d(channels, channels, 3, padding=1), nn.ReLU()]
         self.trunk = nn.Sequential(*convs)
@@ -621,11 +651,16 @@ class VRN(Network):
 
     def features(self, z):
         """The trunk's (B, channels, 7, 7) features of z^I, its prior relative to the centre."""
-        relative = z[:, 1:2] - z[:, 1:2, CENTRE:CENTRE + 1, CENTRE:CENTRE + 1]
-        return self.trunk(torch.cat([z[:, :1], relative, z[:, 2:]], dim=1))
+        centre = z[:, 1:2, CENTRE:CENTRE + 1, CENTRE:CENTRE + 1]
+        relative = z[:, 1:2] - centre
+        if self.residual:
+            return self.trunk(torch.cat([z[:, :1], relative, z[:, 2:]], dim=1))
+        distance = (centre / GRID).expand_as(relative)
+        return self.trunk(torch.cat([z[:, :1], relative / PRIOR_CLIP, distance, z[:, 2:]], dim=1))
 
     def forward(self, z):
-        return z[:, 1] + self.correction(self.features(z))[:, 0]
+        out = self.correction(self.features(z))[:, 0]
+        return z[:, 1] + out if self.residual else self.value_scale * out
 
     def scores(self, z):
         return readout(self(z))
@@ -680,7 +715,8 @@ class DeterministicMLP(Network):
     mean_action = forward
 
 
-NETWORKS = {cls.__name__: cls for cls in (GaussianMLP, VRN, BCVRN, DeterministicMLP)}
+NETWORKS = {cls.__name__: cls for cls in (GaussianMLP, SquashedGaussianMLP, VRN, BCVRN,
+                                          DeterministicMLP)}
 
 
 def build_network(entry: dict) -> Network:
