@@ -43,23 +43,38 @@ class Args:
     (0: skip)"""
 
 
+SPEED_CAP = 3.0  # the expert LL's desired speed is capped here (tiles/s)
+POSITION_GAIN = 4.0  # desired velocity = POSITION_GAIN * (target centre - position), capped
+VELOCITY_GAIN = 3.0  # desired acceleration = VELOCITY_GAIN * (desired - current velocity)
+HEADING_GAIN, SPIN_GAIN = 40.0, 8.0  # PD on the wrapped heading error (rad/s^2 per rad, per rad/s)
+TURN_FIRST_SPEED, TURN_FIRST_ANGLE = 0.5, np.pi / 4  # below this speed, no forward thrust until
+# the heading is within this angle of the desired acceleration: turn first, then go
+
+
 def controller(features: np.ndarray) -> np.ndarray:
     """The expert LL: fly to the target tile centre at a capped speed, steering the heading.
 
-    Desired velocity towards the target (capped at 1.5 tiles/s), desired acceleration to reach
-    it, heading turned towards that acceleration (PD on the wrapped angle error), thrust = the
-    acceleration's projection on the heading.
+    Desired velocity towards the target (capped at SPEED_CAP), desired acceleration to reach it,
+    heading turned towards that acceleration (PD on the wrapped angle error), thrust = the
+    acceleration's projection on the heading, mapped back through the env's piecewise-linear
+    thrust (a negative acceleration needs 1 / REVERSE_THRUST times the action). Nearly at rest
+    (below TURN_FIRST_SPEED) it turns before thrusting forward: with the weak rotation motor,
+    thrust during a slow turn would leave a sideways drift that little damping keeps.
     """
     cos_t, sin_t = features[:, 2], features[:, 3]
     velocity, spin, to_target = features[:, 4:6], features[:, 6], features[:, 7:9]
-    desired_velocity = 2.0 * to_target
+    desired_velocity = POSITION_GAIN * to_target
     speed = np.linalg.norm(desired_velocity, axis=1, keepdims=True)
-    desired_velocity *= np.minimum(1.0, 1.5 / np.maximum(speed, 1e-6))
-    accel = 3.0 * (desired_velocity - velocity)
+    desired_velocity *= np.minimum(1.0, SPEED_CAP / np.maximum(speed, 1e-6))
+    accel = VELOCITY_GAIN * (desired_velocity - velocity)
     heading_error = env_pointmaze.wrap_angle(
         np.arctan2(accel[:, 1], accel[:, 0]) - np.arctan2(sin_t, cos_t))
     thrust = (accel[:, 0] * cos_t + accel[:, 1] * sin_t) / env_pointmaze.THRUST_GEAR
-    rotation = (40.0 * heading_error - 8.0 * spin) / env_pointmaze.ROTATION_GEAR
+    turn_first = ((np.linalg.norm(velocity, axis=1) < TURN_FIRST_SPEED)
+                  & (np.abs(heading_error) > TURN_FIRST_ANGLE))
+    thrust = np.where(turn_first, np.minimum(thrust, 0.0), thrust)
+    thrust = np.where(thrust >= 0, thrust, thrust / env_pointmaze.REVERSE_THRUST)
+    rotation = (HEADING_GAIN * heading_error - SPIN_GAIN * spin) / env_pointmaze.ROTATION_GEAR
     return np.clip(np.stack([thrust, rotation], axis=1), -1.0, 1.0)
 
 

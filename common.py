@@ -1,8 +1,9 @@
 """What several HORIBLe-VRN scripts must agree on.
 
-The maze world (layouts, start/goal pairs, tiles f_Z / f_S, the shortest-path prior), the HL
-segmentation of Algorithm 1, datasets, input features, the networks whose checkpoints pass between
-scripts, the hierarchical policy of Sect. 3.2, and batched evaluation.
+The maze world (owned by `env_pointmaze`: tiles f_Z / f_S, layouts, start/goal pairs; its names
+are re-exported here) and the shortest-path prior, the HL segmentation of Algorithm 1, datasets,
+input features, the networks whose checkpoints pass between scripts, the hierarchical policy of
+Sect. 3.2, and batched evaluation.
 
 Tile convention, used everywhere: tile (i, j) is the unit square [i, i+1] x [j, j+1]; a layout is
 indexed ``layout[i, j]`` (True = wall); HL action 0..3 = North (+y), East (+x), South (-y), West (-x).
@@ -15,157 +16,41 @@ import json
 import os
 import sys
 import time
-from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 import torch.nn as nn
 
-GRID = 25  # tiles per side
-T_MAX = 500  # episode horizon T
+from env_pointmaze import (  # noqa: F401  the world, re-exported: common.X keeps working
+    DIRECTIONS,
+    GRID,
+    NUM_DATA_LAYOUTS,
+    PAIR_DISTANCE,
+    T_MAX,
+    PointMazeEnv,
+    bfs_distances,
+    greedy_navigator_success,
+    is_connected,
+    layout_array,
+    layouts,
+    navigator_fractions,
+    start_goal_pairs,
+    tile_center,
+    tile_of,
+    tiles_of,
+)
+
 H = 10  # sub-goal horizon H
 NUM_OPTIONS = 4  # |O|: North, East, South, West
-DIRECTIONS = np.array([[0, 1], [1, 0], [0, -1], [-1, 0]])  # (di, dj) of each HL action
 OPTION_NAMES = ("North", "East", "South", "West")
-NUM_DATA_LAYOUTS = 12  # ids 0-11: data layouts (settings 1, 2); ids 12-23: held-out (setting 3)
-PAIR_DISTANCE = (10, 32)  # shortest-path length (moves) of every start/goal pair
 CROP = 7  # k: side of the VRN input crops
 PRIOR_CLIP = 10.0  # prior crops are clipped to the agent's tile value +- 10
 
 
 # ----------------------------------------------------------------------------------------------
-# The maze world (Sect. 5.1)
+# The maze world (Sect. 5.1): env_pointmaze owns it; the prior plan
 # ----------------------------------------------------------------------------------------------
-
-
-def tile_of(xy) -> tuple[int, int]:
-    """f_Z: the tile (i, j) holding a continuous position (x, y)."""
-    return int(np.floor(xy[0])), int(np.floor(xy[1]))
-
-
-def tiles_of(xy: np.ndarray) -> np.ndarray:
-    """f_Z for a batch of positions (..., 2) -> (..., 2) int."""
-    return np.floor(xy).astype(np.int64)
-
-
-def tile_center(tile) -> np.ndarray:
-    """f_S: the continuous centre of a tile."""
-    return np.asarray(tile, dtype=np.float64) + 0.5
-
-
-def bfs_distances(layout: np.ndarray, source) -> np.ndarray:
-    """Moves from `source` to every tile over free 4-neighbours; -1 where unreachable or wall."""
-    walls = np.asarray(layout, dtype=bool).ravel().tolist()
-    dist = [-1] * (GRID * GRID)
-    start = int(source[0]) * GRID + int(source[1])
-    if not walls[start]:
-        dist[start] = 0
-        queue = deque([start])
-        steps = (GRID, 1, -GRID, -1)  # flat offsets; the outer ring is wall, so no wrap-around
-        while queue:
-            cell = queue.popleft()
-            for step in steps:
-                nxt = cell + step
-                if 0 <= nxt < GRID * GRID and not walls[nxt] and dist[nxt] < 0:
-                    dist[nxt] = dist[cell] + 1
-                    queue.append(nxt)
-    return np.array(dist, dtype=np.int64).reshape(GRID, GRID)
-
-
-def is_connected(layout: np.ndarray) -> bool:
-    """True when every free tile is reachable from every other."""
-    free = np.argwhere(~layout)
-    return len(free) > 0 and int((bfs_distances(layout, tuple(free[0])) >= 0).sum()) == len(free)
-
-
-def _random_layout(rng: np.random.Generator) -> np.ndarray:
-    """Walls on the outer ring plus random wall segments, keeping the free space connected."""
-    layout = np.zeros((GRID, GRID), dtype=bool)
-    layout[[0, -1], :] = layout[:, [0, -1]] = True
-    target = rng.uniform(0.24, 0.30) * (GRID - 2) ** 2
-    while layout[1:-1, 1:-1].sum() < target:
-        i, j = rng.integers(1, GRID - 1, size=2)
-        length = int(rng.integers(2, 8))
-        candidate = layout.copy()
-        if rng.random() < 0.5:
-            candidate[i : min(i + length, GRID - 1), j] = True
-        else:
-            candidate[i, j : min(j + length, GRID - 1)] = True
-        if is_connected(candidate):
-            layout = candidate
-    return layout
-
-
-@functools.cache
-def _layouts() -> np.ndarray:
-    rng = np.random.default_rng(20230918)
-    stack = np.stack([_random_layout(rng) for _ in range(2 * NUM_DATA_LAYOUTS)])
-    stack.setflags(write=False)
-    return stack
-
-
-def layouts() -> np.ndarray:
-    """The 24 layouts (24, 25, 25) bool, True = wall: ids 0-11 data layouts, 12-23 held out."""
-    return _layouts()
-
-
-def layout_array(layout) -> np.ndarray:
-    """A layout id or a 25 x 25 0/1 array -> a validated bool array."""
-    if np.ndim(layout) == 0:
-        if not 0 <= int(layout) < 2 * NUM_DATA_LAYOUTS:
-            raise ValueError(f"layout id {layout} is not in 0..{2 * NUM_DATA_LAYOUTS - 1}")
-        return layouts()[int(layout)]
-    grid = np.asarray(layout)
-    if grid.shape != (GRID, GRID) or not np.isin(grid, (0, 1)).all():
-        raise ValueError(f"a layout must be a {GRID} x {GRID} array of 0/1, got shape {grid.shape}")
-    grid = grid.astype(bool)
-    if not (grid[[0, -1], :].all() and grid[:, [0, -1]].all()) or grid.all():
-        raise ValueError("a layout needs walls on its whole outer ring and a free interior")
-    return grid
-
-
-@functools.cache
-def _pairs(layout_id: int, count: int) -> tuple:
-    """`count` distinct long-horizon (start, goal) pairs of one layout, fixed by its id."""
-    layout = layouts()[layout_id]
-    rng = np.random.default_rng(1000 + layout_id)
-    free = [tuple(int(v) for v in t) for t in np.argwhere(~layout)]
-    pairs: list = []
-    while len(pairs) < count:
-        start, goal = (free[k] for k in rng.choice(len(free), size=2, replace=False))
-        d = bfs_distances(layout, goal)[start]
-        if PAIR_DISTANCE[0] <= d <= PAIR_DISTANCE[1] and (start, goal) not in pairs:
-            pairs.append((start, goal))
-    return tuple(pairs)
-
-
-def start_goal_pairs(setting: int) -> list[tuple[int, tuple[int, int], tuple[int, int]]]:
-    """The fixed (layout_id, start_tile, goal_tile) pairs of an evaluation setting (Sect. 5.1).
-
-    1: 25 pairs on each data layout (where the data is collected).
-    2: the data layouts, pairs formed from all start and goal tiles of setting 1 (a start may now
-       be a goal and vice versa), setting 1's own pairs left out.
-    3: 50 pairs on each held-out layout.
-    """
-    if setting == 1:
-        return [(lid, s, g) for lid in range(NUM_DATA_LAYOUTS) for s, g in _pairs(lid, 25)]
-    if setting == 2:
-        result = []
-        for lid in range(NUM_DATA_LAYOUTS):
-            own = set(_pairs(lid, 25))
-            tiles = sorted({t for pair in own for t in pair})
-            distances = {g: bfs_distances(layouts()[lid], g) for g in tiles}
-            for s in tiles:
-                for g in tiles:
-                    d = distances[g][s]
-                    if s != g and (s, g) not in own and PAIR_DISTANCE[0] <= d <= PAIR_DISTANCE[1]:
-                        result.append((lid, s, g))
-        return result
-    if setting == 3:
-        return [(lid, s, g) for lid in range(NUM_DATA_LAYOUTS, 2 * NUM_DATA_LAYOUTS)
-                for s, g in _pairs(lid, 50)]
-    raise ValueError(f"setting must be 1, 2 or 3, got {setting}")
 
 
 def value_prior(layout, goal) -> np.ndarray:
@@ -371,8 +256,6 @@ def rollout(policy: Policy, episodes: list, seed: int, record: bool = False) -> 
     again (its action is ignored). Episode k is reset with seed `seed + k`. With `record`, the
     transitions are kept, and the policy's `options` attribute, when it has one, as "options".
     """
-    from env_pointmaze import PointMazeEnv
-
     envs = [PointMazeEnv() for _ in episodes]
     first = [env.reset(seed=seed + k, options={"layout": lay, "start": s, "goal": g})[0]
              for k, (env, (lay, s, g)) in enumerate(zip(envs, episodes))]

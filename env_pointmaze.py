@@ -1,9 +1,25 @@
 """PointMazeNav-v0: a point mass with a heading navigating a 25 x 25 tile maze (Sect. 5.1).
 
-State s = [x, y, theta, xdot, ydot, thetadot]; action a = (a_v, a_theta) in [-1, 1]^2: linear
-acceleration along the heading and rotational acceleration. Thrust acts only along the heading
-and sideways velocity persists while the agent turns (hovercraft-like), so a good controller must
-plan its turns: shortest-path planning on tiles alone is not enough.
+This module owns the world: tiles (f_Z, f_S), the 24 fixed layouts, the start/goal pairs of the
+three evaluation settings, the MuJoCo physics and the Gymnasium env. It imports nothing of the
+project; `common` re-exports the world's names.
+
+State s = [x, y, theta, xdot, ydot, thetadot]; action a = (a_v, a_theta) in [-1, 1]^2: thrust
+along the heading and rotational acceleration. Thrust acts only along the heading and sideways
+velocity persists while the agent turns (hovercraft-like), so a good controller must plan its
+turns.
+
+World v2 physics: little linear damping (the agent keeps its momentum), a weak rotation motor
+(about 1.2 rad/s of spin at most) and weak braking: reverse thrust is only REVERSE_THRUST = 15 %
+of forward thrust (the thrust action maps piecewise-linearly, a >= 0 -> a, a < 0 -> 0.15 a, so
+the whole action axis is used and 0 still coasts). An HL that follows the shortest-path prior
+with a fixed tie-break makes L-shaped paths; the agent reaches the corner fast, cannot brake or
+turn in time, overshoots, and the prior sends it back: it can orbit the turn until the time
+limit. Shortest-path planning on tiles alone is therefore not enough; an HL that takes the state
+(velocity, heading) into account does much better.
+
+Layouts: an outer wall ring plus short random interior wall segments, open enough that a greedy
+local navigator solves most pairs (`navigator_fractions`), as the paper's flat baselines suggest.
 
 Reward -1 per step, 0 and terminated=True once the agent's tile is the goal tile; the 500-step
 limit truncates (TimeLimit, registered on import).
@@ -12,32 +28,238 @@ limit truncates (TimeLimit, registered on import).
 from __future__ import annotations
 
 import functools
+from collections import deque
 
 import gymnasium as gym
 import mujoco
 import numpy as np
 from gymnasium import spaces
 
-import common
+# ----------------------------------------------------------------------------------------------
+# Tiles and layouts
+# ----------------------------------------------------------------------------------------------
+
+GRID = 25  # tiles per side
+T_MAX = 500  # episode horizon T
+DIRECTIONS = np.array([[0, 1], [1, 0], [0, -1], [-1, 0]])  # (di, dj) of N (+y), E (+x), S, W
+NUM_DATA_LAYOUTS = 12  # ids 0-11: data layouts (settings 1, 2); ids 12-23: held-out (setting 3)
+PAIR_DISTANCE = (10, 32)  # shortest-path length (moves) of every start/goal pair
+LAYOUT_SEED = 20230918  # the generator's seed: the 24 layouts are fixed
+WALL_FRACTION = (0.10, 0.12)  # share of interior tiles that are wall, drawn uniformly per layout
+SEGMENT_LENGTHS = (1, 3)  # interior wall segments are 1..3 tiles long, horizontal or vertical
+NAVIGATOR_MOVES = 60  # move budget of the greedy navigator probe
+
+
+def tile_of(xy) -> tuple[int, int]:
+    """f_Z: the tile (i, j) holding a continuous position (x, y)."""
+    return int(np.floor(xy[0])), int(np.floor(xy[1]))
+
+
+def tiles_of(xy: np.ndarray) -> np.ndarray:
+    """f_Z for a batch of positions (..., 2) -> (..., 2) int."""
+    return np.floor(xy).astype(np.int64)
+
+
+def tile_center(tile) -> np.ndarray:
+    """f_S: the continuous centre of a tile."""
+    return np.asarray(tile, dtype=np.float64) + 0.5
+
+
+def bfs_distances(layout: np.ndarray, source) -> np.ndarray:
+    """Moves from `source` to every tile over free 4-neighbours; -1 where unreachable or wall."""
+    walls = np.asarray(layout, dtype=bool).ravel().tolist()
+    dist = [-1] * (GRID * GRID)
+    start = int(source[0]) * GRID + int(source[1])
+    if not walls[start]:
+        dist[start] = 0
+        queue = deque([start])
+        steps = (GRID, 1, -GRID, -1)  # flat offsets; the outer ring is wall, so no wrap-around
+        while queue:
+            cell = queue.popleft()
+            for step in steps:
+                nxt = cell + step
+                if 0 <= nxt < GRID * GRID and not walls[nxt] and dist[nxt] < 0:
+                    dist[nxt] = dist[cell] + 1
+                    queue.append(nxt)
+    return np.array(dist, dtype=np.int64).reshape(GRID, GRID)
+
+
+def is_connected(layout: np.ndarray) -> bool:
+    """True when every free tile is reachable from every other."""
+    free = np.argwhere(~layout)
+    return len(free) > 0 and int((bfs_distances(layout, tuple(free[0])) >= 0).sum()) == len(free)
+
+
+def _random_layout(rng: np.random.Generator) -> np.ndarray:
+    """The outer ring plus random 1-3-tile wall segments (10-12 % of the interior), connected.
+
+    A segment is kept only when all free tiles stay connected.
+    """
+    layout = np.zeros((GRID, GRID), dtype=bool)
+    layout[[0, -1], :] = layout[:, [0, -1]] = True
+    target = rng.uniform(*WALL_FRACTION) * (GRID - 2) ** 2
+    while layout[1:-1, 1:-1].sum() < target:
+        i, j = rng.integers(1, GRID - 1, size=2)
+        length = int(rng.integers(SEGMENT_LENGTHS[0], SEGMENT_LENGTHS[1] + 1))
+        candidate = layout.copy()
+        if rng.random() < 0.5:
+            candidate[i : min(i + length, GRID - 1), j] = True
+        else:
+            candidate[i, j : min(j + length, GRID - 1)] = True
+        if is_connected(candidate):
+            layout = candidate
+    return layout
+
+
+@functools.cache
+def _layouts() -> np.ndarray:
+    rng = np.random.default_rng(LAYOUT_SEED)
+    stack = np.stack([_random_layout(rng) for _ in range(2 * NUM_DATA_LAYOUTS)])
+    stack.setflags(write=False)
+    return stack
+
+
+def layouts() -> np.ndarray:
+    """The 24 layouts (24, 25, 25) bool, True = wall: ids 0-11 data layouts, 12-23 held out."""
+    return _layouts()
+
+
+def layout_array(layout) -> np.ndarray:
+    """A layout id or a 25 x 25 0/1 array -> a validated bool array."""
+    if np.ndim(layout) == 0:
+        if not 0 <= int(layout) < 2 * NUM_DATA_LAYOUTS:
+            raise ValueError(f"layout id {layout} is not in 0..{2 * NUM_DATA_LAYOUTS - 1}")
+        return layouts()[int(layout)]
+    grid = np.asarray(layout)
+    if grid.shape != (GRID, GRID) or not np.isin(grid, (0, 1)).all():
+        raise ValueError(f"a layout must be a {GRID} x {GRID} array of 0/1, got shape {grid.shape}")
+    grid = grid.astype(bool)
+    if not (grid[[0, -1], :].all() and grid[:, [0, -1]].all()) or grid.all():
+        raise ValueError("a layout needs walls on its whole outer ring and a free interior")
+    return grid
+
+
+@functools.cache
+def _pairs(layout_id: int, count: int) -> tuple:
+    """`count` distinct long-horizon (start, goal) pairs of one layout, fixed by its id."""
+    layout = layouts()[layout_id]
+    rng = np.random.default_rng(1000 + layout_id)
+    free = [tuple(int(v) for v in t) for t in np.argwhere(~layout)]
+    pairs: list = []
+    while len(pairs) < count:
+        start, goal = (free[k] for k in rng.choice(len(free), size=2, replace=False))
+        d = bfs_distances(layout, goal)[start]
+        if PAIR_DISTANCE[0] <= d <= PAIR_DISTANCE[1] and (start, goal) not in pairs:
+            pairs.append((start, goal))
+    return tuple(pairs)
+
+
+@functools.cache
+def _setting_pairs(setting: int) -> tuple:
+    if setting == 1:
+        return tuple((lid, s, g) for lid in range(NUM_DATA_LAYOUTS) for s, g in _pairs(lid, 25))
+    if setting == 2:
+        result = []
+        for lid in range(NUM_DATA_LAYOUTS):
+            own = set(_pairs(lid, 25))
+            tiles = sorted({t for pair in own for t in pair})
+            distances = {g: bfs_distances(layouts()[lid], g) for g in tiles}
+            for s in tiles:
+                for g in tiles:
+                    d = distances[g][s]
+                    if s != g and (s, g) not in own and PAIR_DISTANCE[0] <= d <= PAIR_DISTANCE[1]:
+                        result.append((lid, s, g))
+        return tuple(result)
+    if setting == 3:
+        return tuple((lid, s, g) for lid in range(NUM_DATA_LAYOUTS, 2 * NUM_DATA_LAYOUTS)
+                     for s, g in _pairs(lid, 50))
+    raise ValueError(f"setting must be 1, 2 or 3, got {setting}")
+
+
+def start_goal_pairs(setting: int) -> list[tuple[int, tuple[int, int], tuple[int, int]]]:
+    """The fixed (layout_id, start_tile, goal_tile) pairs of an evaluation setting (Sect. 5.1).
+
+    1: 25 pairs on each data layout (where the data is collected).
+    2: the data layouts, pairs formed from all start and goal tiles of setting 1 (a start may now
+       be a goal and vice versa), setting 1's own pairs left out.
+    3: 50 pairs on each held-out layout.
+    Every pair is PAIR_DISTANCE (10-32) moves apart.
+    """
+    return list(_setting_pairs(int(setting)))
+
+
+def greedy_navigator_success(layout, start, goal, rng: np.random.Generator,
+                             max_moves: int = NAVIGATOR_MOVES) -> bool:
+    """A local tile navigator reaches `goal` from `start` within `max_moves` moves.
+
+    It sees only the walls of its 4 neighbours and the goal tile; each move goes to the free
+    N/E/S/W neighbour whose centre is nearest the goal's (Euclidean), ties broken at random with
+    `rng`. It has no memory, so a dead end or a U-shaped wall facing the goal traps it. A probe
+    of how open the layouts are: how much of the task local information alone solves.
+    """
+    walls = np.asarray(layout, dtype=bool).tolist()
+    (i, j), (gi, gj) = (int(v) for v in start), (int(v) for v in goal)
+    for _ in range(max_moves):
+        if (i, j) == (gi, gj):
+            return True
+        best, choices = None, []
+        for di, dj in ((0, 1), (1, 0), (0, -1), (-1, 0)):
+            ni, nj = i + di, j + dj
+            if 0 <= ni < GRID and 0 <= nj < GRID and not walls[ni][nj]:
+                d = (ni - gi) ** 2 + (nj - gj) ** 2  # squared: exact ties on the integer grid
+                if best is None or d < best:
+                    best, choices = d, [(ni, nj)]
+                elif d == best:
+                    choices.append((ni, nj))
+        if not choices:
+            return False
+        i, j = choices[0] if len(choices) == 1 else choices[int(rng.integers(len(choices)))]
+    return (i, j) == (gi, gj)
+
+
+def navigator_fractions(seed: int = 0, max_moves: int = NAVIGATOR_MOVES) -> dict[int, float]:
+    """{setting: fraction of its pairs the greedy navigator solves}, each pair once (openness)."""
+    result = {}
+    for setting in (1, 2, 3):
+        rng = np.random.default_rng([seed, setting])
+        pairs = start_goal_pairs(setting)
+        solved = sum(greedy_navigator_success(layouts()[lid], s, g, rng, max_moves)
+                     for lid, s, g in pairs)
+        result[setting] = solved / len(pairs)
+    return result
+
+
+# ----------------------------------------------------------------------------------------------
+# Physics and the Gymnasium env
+# ----------------------------------------------------------------------------------------------
 
 TIMESTEP = 0.01  # MuJoCo step (s), Euler
 FRAME_SKIP = 10  # MuJoCo steps per env step: one control step is 0.1 s
-THRUST_GEAR = 3.0  # peak linear acceleration (tiles/s^2); unit mass, so gear = acceleration
-ROTATION_GEAR = 25.0  # peak angular acceleration (rad/s^2)
-DAMPING_XY = 1.5  # caps the speed near 2 tiles/s
-DAMPING_THETA = 5.0  # caps the spin near 5 rad/s
+THRUST_GEAR = 3.0  # peak forward acceleration (tiles/s^2); unit mass, so gear = acceleration
+REVERSE_THRUST = 0.15  # reverse thrust as a share of forward thrust: weak braking
+ROTATION_GEAR = 6.0  # peak angular acceleration (rad/s^2): a weak rotation motor
+DAMPING_XY = 0.3  # little drag: the agent keeps its momentum (terminal speed 10 tiles/s)
+DAMPING_THETA = 5.0  # with ROTATION_GEAR, caps the spin at 1.2 rad/s
 AGENT_RADIUS = 0.15
+
+
+def thrust_control(a_v):
+    """The thrust action in [-1, 1] -> the motor control: a >= 0 -> a, a < 0 -> REVERSE_THRUST a.
+
+    Piecewise linear, so the whole action axis is used and 0 still means coast.
+    """
+    return np.where(a_v >= 0, a_v, REVERSE_THRUST * a_v)
 
 
 def _wall_boxes(layout: np.ndarray) -> list[tuple[float, float, float, float]]:
     """Walls as (centre x, centre y, half x, half y) boxes, each run of wall tiles along j merged."""
     boxes = []
-    for i in range(common.GRID):
+    for i in range(GRID):
         j = 0
-        while j < common.GRID:
+        while j < GRID:
             if layout[i, j]:
                 end = j
-                while end + 1 < common.GRID and layout[i, end + 1]:
+                while end + 1 < GRID and layout[i, end + 1]:
                     end += 1
                 boxes.append((i + 0.5, (j + end + 1) / 2, 0.5, (end + 1 - j) / 2))
                 j = end + 1
@@ -67,7 +289,7 @@ def maze_xml(layout: np.ndarray) -> str:
     </body>
   </worldbody>
   <actuator>
-    <motor name="thrust" site="thruster" gear="{THRUST_GEAR} 0 0 0 0 0" ctrlrange="-1 1" ctrllimited="true"/>
+    <motor name="thrust" site="thruster" gear="{THRUST_GEAR} 0 0 0 0 0" ctrlrange="{-REVERSE_THRUST} 1" ctrllimited="true"/>
     <motor name="rotate" joint="theta" gear="{ROTATION_GEAR}" ctrlrange="-1 1" ctrllimited="true"/>
   </actuator>
 </mujoco>"""
@@ -75,7 +297,7 @@ def maze_xml(layout: np.ndarray) -> str:
 
 @functools.lru_cache(maxsize=64)
 def _compiled_model(layout_bytes: bytes) -> mujoco.MjModel:
-    layout = np.frombuffer(layout_bytes, dtype=bool).reshape(common.GRID, common.GRID)
+    layout = np.frombuffer(layout_bytes, dtype=bool).reshape(GRID, GRID)
     return mujoco.MjModel.from_xml_string(maze_xml(layout))
 
 
@@ -100,11 +322,11 @@ class PointMazeEnv(gym.Env):
         self.frame_skip = FRAME_SKIP
         self.observation_space = spaces.Dict({
             "state": spaces.Box(-np.inf, np.inf, shape=(6,), dtype=np.float64),
-            "goal": spaces.Box(0, common.GRID - 1, shape=(2,), dtype=np.int64),
-            "layout": spaces.MultiBinary([common.GRID, common.GRID]),
+            "goal": spaces.Box(0, GRID - 1, shape=(2,), dtype=np.int64),
+            "layout": spaces.MultiBinary([GRID, GRID]),
         })
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
-        self._set_layout(common.layouts()[0])
+        self._set_layout(layouts()[0])
         self.goal = np.zeros(2, dtype=np.int64)
 
     @property
@@ -128,15 +350,15 @@ class PointMazeEnv(gym.Env):
         super().reset(seed=seed)
         options = options or {}
         if "layout" in options or "start" in options or "goal" in options:
-            self._set_layout(common.layout_array(options.get("layout", 0)))
+            self._set_layout(layout_array(options.get("layout", 0)))
             goal = tuple(options["goal"]) if "goal" in options else self._sample_free_tile()
             start = tuple(options["start"]) if "start" in options else self._sample_free_tile(goal)
         else:
-            pairs = common.start_goal_pairs(int(options.get("setting", 1)))
+            pairs = start_goal_pairs(int(options.get("setting", 1)))
             layout_id, start, goal = pairs[int(self.np_random.integers(len(pairs)))]
-            self._set_layout(common.layouts()[layout_id])
+            self._set_layout(layouts()[layout_id])
         for tile, name in ((start, "start"), (goal, "goal")):
-            if not (0 <= tile[0] < common.GRID and 0 <= tile[1] < common.GRID) or self.layout[tile]:
+            if not (0 <= tile[0] < GRID and 0 <= tile[1] < GRID) or self.layout[tile]:
                 raise ValueError(f"{name} tile {tile} is not a free tile of the layout")
         self.goal = np.array(goal, dtype=np.int64)
         mujoco.mj_resetData(self.model, self.data)
@@ -154,14 +376,15 @@ class PointMazeEnv(gym.Env):
         return {"state": self.state(), "goal": self.goal.copy(), "layout": self._layout_obs.copy()}
 
     def _tile(self) -> tuple[int, int]:
-        return common.tile_of(self.data.qpos[:2])
+        return tile_of(self.data.qpos[:2])
 
     def _info(self) -> dict:
         tile = self._tile()
         return {"tile": tile, "is_success": tile == (self.goal[0], self.goal[1])}
 
     def step(self, action):
-        self.data.ctrl[:] = np.clip(action, -1.0, 1.0)
+        a_v, a_theta = np.clip(action, -1.0, 1.0)
+        self.data.ctrl[:] = a_v if a_v >= 0 else REVERSE_THRUST * a_v, a_theta  # thrust_control()
         mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
         info = self._info()
         terminated = bool(info["is_success"])
@@ -176,16 +399,16 @@ class PointMazeEnv(gym.Env):
 def render_topdown(layout: np.ndarray, goal, states: np.ndarray, tile_pixels: int = 20) -> np.ndarray:
     """A top-down RGB image (north up): walls dark, goal green, agents red with a heading line."""
     px = tile_pixels
-    size = common.GRID * px
+    size = GRID * px
     image = np.full((size, size, 3), 235, dtype=np.uint8)
     wall_rows, wall_cols = np.nonzero(np.flipud(layout.T))  # row 0 = top = largest j
     for r, c in zip(wall_rows, wall_cols):
         image[r * px:(r + 1) * px, c * px:(c + 1) * px] = (70, 70, 80)
-    gr = common.GRID - 1 - int(goal[1])
+    gr = GRID - 1 - int(goal[1])
     image[gr * px:(gr + 1) * px, int(goal[0]) * px:(int(goal[0]) + 1) * px] = (60, 180, 75)
     rows, cols = np.mgrid[0:size, 0:size]
     for x, y, theta, *_ in states:
-        cx, cy = x * px, (common.GRID - y) * px
+        cx, cy = x * px, (GRID - y) * px
         image[(cols - cx) ** 2 + (rows - cy) ** 2 <= (AGENT_RADIUS * px * 1.6) ** 2] = (200, 40, 40)
         for s in np.linspace(0, 0.45 * px, 2 * px):
             r, c = int(cy - s * np.sin(theta)), int(cx + s * np.cos(theta))
@@ -195,4 +418,4 @@ def render_topdown(layout: np.ndarray, goal, states: np.ndarray, tile_pixels: in
 
 
 if "PointMazeNav-v0" not in gym.registry:
-    gym.register(id="PointMazeNav-v0", entry_point=PointMazeEnv, max_episode_steps=common.T_MAX)
+    gym.register(id="PointMazeNav-v0", entry_point=PointMazeEnv, max_episode_steps=T_MAX)

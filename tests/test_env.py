@@ -78,6 +78,35 @@ def test_heading_thrust_and_goal_reward():
     assert abs(obs["state"][1] - 12.5) < 1e-6  # thrust acts along the heading only
 
 
+def test_momentum_weak_braking_and_slow_spin():
+    # thrust action a >= 0 -> a, a < 0 -> REVERSE_THRUST * a: the whole axis is used, 0 coasts
+    assert env_pointmaze.thrust_control(np.array([-1.0, -0.5, 0.0, 0.5, 1.0])) == pytest.approx(
+        [-0.15, -0.075, 0.0, 0.5, 1.0])
+    env = env_pointmaze.PointMazeEnv()
+    empty = np.ones((25, 25), dtype=int)
+    empty[1:-1, 1:-1] = 0
+
+    def fly(action, steps, speed=0.0):
+        env.reset(seed=0, options={"layout": empty, "start": (3, 12), "goal": (23, 12)})
+        env.data.qpos[:], env.data.qvel[:] = [3.5, 12.5, 0.0], [speed, 0.0, 0.0]  # facing East
+        for _ in range(steps):
+            obs, *_ = env.step(np.array(action, dtype=np.float32))
+        return obs["state"]
+
+    fly([-0.5, 0.0], 1)
+    assert env.data.ctrl[0] == pytest.approx(-0.15 * 0.5)
+    k, forward, reverse = env_pointmaze.DAMPING_XY, env_pointmaze.THRUST_GEAR, 0.15 * 3.0
+    # 1 s of full thrust from rest; 1 s coasting and 1 s full reverse from 3 tiles/s (x' = -k x + a)
+    assert fly([1.0, 0.0], 10)[3] == pytest.approx(forward / k * (1 - np.exp(-k)), rel=0.01)
+    coast = fly([0.0, 0.0], 10, speed=3.0)[3]
+    brake = fly([-1.0, 0.0], 10, speed=3.0)[3]
+    assert coast == pytest.approx(3.0 * np.exp(-k), rel=0.01)
+    assert brake == pytest.approx((3.0 + reverse / k) * np.exp(-k) - reverse / k, rel=0.01)
+    assert brake > 1.8  # braking hard for a second still leaves more than 60 % of the speed
+    # the rotation motor caps the spin at ROTATION_GEAR / DAMPING_THETA = 1.2 rad/s
+    assert fly([0.0, 1.0], 50)[5] == pytest.approx(1.2, rel=0.01)
+
+
 def test_theta_is_wrapped():
     env = env_pointmaze.PointMazeEnv()
     env.reset(seed=0)

@@ -1,9 +1,25 @@
-"""Layouts, pairs, tiles, the prior plan and Algorithm 1."""
+"""Layouts, pairs, tiles, the greedy navigator probe, the prior plan and Algorithm 1."""
+
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
 import common
+import env_pointmaze
+
+
+def test_env_module_owns_the_world_and_common_re_exports_it():
+    code = "import sys, env_pointmaze; assert not {'common', 'torch'} & set(sys.modules)"
+    root = os.path.dirname(os.path.abspath(env_pointmaze.__file__))
+    assert subprocess.run([sys.executable, "-c", code], cwd=root).returncode == 0
+    for name in ("GRID", "T_MAX", "NUM_DATA_LAYOUTS", "PAIR_DISTANCE", "DIRECTIONS", "tile_of",
+                 "tiles_of", "tile_center", "bfs_distances", "is_connected", "layouts",
+                 "layout_array", "start_goal_pairs", "greedy_navigator_success",
+                 "navigator_fractions"):
+        assert getattr(common, name) is getattr(env_pointmaze, name), name
 
 
 def test_layouts_shape_ring_connected_deterministic():
@@ -12,10 +28,54 @@ def test_layouts_shape_ring_connected_deterministic():
     assert layouts[:, [0, -1], :].all() and layouts[:, :, [0, -1]].all()
     for layout in layouts:
         assert common.is_connected(layout)
-        assert 0.2 < layout[1:-1, 1:-1].mean() < 0.35
+        assert 0.09 < layout[1:-1, 1:-1].mean() < 0.13  # open mazes: 10-12 % interior walls
     assert len({layout.tobytes() for layout in layouts}) == 24
-    rng = np.random.default_rng(20230918)
-    assert np.array_equal(common._random_layout(rng), layouts[0])
+    rng = np.random.default_rng(env_pointmaze.LAYOUT_SEED)
+    assert np.array_equal(env_pointmaze._random_layout(rng), layouts[0])
+
+
+def _room(*walls) -> np.ndarray:
+    """An empty 25 x 25 room (outer ring) with extra wall tiles."""
+    layout = np.ones((25, 25), dtype=bool)
+    layout[1:-1, 1:-1] = False
+    for tile in walls:
+        layout[tile] = True
+    return layout
+
+
+def test_greedy_navigator_succeeds_where_every_greedy_move_gets_closer():
+    # empty room: every move reduces the Manhattan distance by one, so exactly that many moves
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+        assert env_pointmaze.greedy_navigator_success(_room(), (3, 3), (20, 18), rng, max_moves=32)
+        assert not env_pointmaze.greedy_navigator_success(_room(), (3, 3), (20, 18), rng,
+                                                          max_moves=31)
+    # one wall tile in the way: it steps aside (N or S at random) and goes on along the next row
+    blocked = _room((12, 12))
+    for seed in range(5):
+        assert env_pointmaze.greedy_navigator_success(blocked, (5, 12), (20, 12),
+                                                      np.random.default_rng(seed))
+    assert env_pointmaze.greedy_navigator_success(blocked, (20, 12), (20, 12),
+                                                  np.random.default_rng(0), max_moves=0)
+
+
+def test_greedy_navigator_gets_stuck_in_a_u_shaped_wall():
+    # a cup open towards the start, the goal behind its bottom: the navigator walks in and then
+    # moves between (11, 11), (11, 12), (11, 13) for ever, although a path exists
+    cup = _room(*[(12, j) for j in range(9, 16)], *[(i, j) for i in range(8, 12) for j in (9, 15)])
+    assert common.bfs_distances(cup, (20, 12))[3, 12] > 0
+    for seed in range(5):
+        assert not env_pointmaze.greedy_navigator_success(cup, (3, 12), (20, 12),
+                                                          np.random.default_rng(seed))
+
+
+def test_layout_openness_is_calibrated_on_the_greedy_navigator():
+    # the paper's flat BC, which sees only local information, solves many of its pairs: the
+    # layouts are open enough that the local navigator solves 75-90 % of every setting's pairs
+    fractions = env_pointmaze.navigator_fractions()
+    assert set(fractions) == {1, 2, 3}
+    for setting, fraction in fractions.items():
+        assert 0.75 <= fraction <= 0.90, (setting, fraction)
 
 
 def _bellman_ford_prior(layout, goal):
