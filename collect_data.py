@@ -1,17 +1,25 @@
-"""Collect the demonstration datasets of Sect. 5.2 with a scripted hierarchical expert.
+"""Collect the demonstration datasets of Sect. 5.2: 20 rollouts of each setting-1 pair.
 
-The expert fits the paper's generative model (Fig. 2): it takes HL decisions exactly where
-Algorithm 1 puts segment starts (episode start, tile change, H steps), its HL follows the
-shortest-path prior, and its LL is a controller that sees only what the learned LL policy sees
-(`common.ll_features`: state, sub-goal tile, 8 neighbour occupancies).
+The collector is a hierarchical policy that fits the paper's generative model (Fig. 2): it takes
+HL decisions exactly where Algorithm 1 puts segment starts (episode start, tile change, H steps),
+from z^I, and its LL sees only `common.ll_features` (state, sub-goal tile, 8 neighbour
+occupancies). By default it is the committed checkpoint of train_collector.py for the quality
+(`collectors/optimal.pt`: the final weights; `collectors/mediocre.pt`: the intermediate
+checkpoint nearest 70 % success), acting deterministically: HL argmax, LL tanh(mean), the way
+those checkpoints' success rates were measured. `--collector scripted` is the scripted expert
+(HL: the prior's best neighbour, or a random direction 42 % of the time for mediocre; LL: a
+controller), kept for tests and comparison.
 
-    python collect_data.py --quality optimal           # -> optimal.npz, >= 99 % success
-    python collect_data.py --quality mediocre          # -> mediocre.npz, ~70 % success
+    python collect_data.py --quality optimal           # -> optimal.npz
+    python collect_data.py --quality mediocre          # -> mediocre.npz
+    python collect_data.py --collector runs/collector-s0/checkpoint_0400000.pt --out x.npz
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
 import time
 from dataclasses import dataclass
 from typing import Literal
@@ -24,16 +32,22 @@ import common
 import env_pointmaze
 
 MEDIOCRE_RANDOM_HL = 0.42  # probability that the mediocre expert's HL picks a random direction
+COLLECTORS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "collectors")
 
 
 @dataclass
 class Args:
     quality: Literal["optimal", "mediocre"] = "optimal"
-    """optimal: HL follows the prior; mediocre: HL picks a random direction 42 % of the time"""
+    """which committed collector (collectors/QUALITY.pt) collects; with --collector scripted:
+    the scripted expert's HL follows the prior (optimal) or is random 42 % of the time (mediocre)"""
+    collector: str | None = None
+    """'scripted', or a train_collector.py checkpoint (default: collectors/QUALITY.pt)"""
     out: str | None = None
     """where to write the dataset (default: QUALITY.npz)"""
     rollouts_per_pair: int = 20
     """rollouts for each of the 25 start/goal pairs of each of the 12 data layouts (setting 1)"""
+    pairs_per_layout: int = 25
+    """collect on the first this many of each data layout's 25 setting-1 pairs (1..25)"""
     seed: int = 0
     """seed of the start states and of the mediocre expert's HL noise"""
     batch: int = 500
@@ -102,10 +116,48 @@ def expert(quality: str, seed: int) -> common.HierarchicalPolicy:
     return common.HierarchicalPolicy(PriorFollowingHL(random_prob, seed), controller)
 
 
+def collector_path(args: Args) -> str:
+    """'scripted' or the checkpoint that collects; a missing or wrong checkpoint exits. Without
+    --collector and without a committed collectors/QUALITY.pt, the scripted expert, announced."""
+    path = args.collector or os.path.join(COLLECTORS, f"{args.quality}.pt")
+    if args.collector is None and not os.path.exists(path):
+        print(f"{os.path.relpath(path)} not found: collecting with the scripted expert "
+              "(--collector scripted)")
+        path = "scripted"
+    if path != "scripted":
+        entry = common.load_checkpoint_or_exit(path)["policy"]
+        if entry["kind"] != "hierarchical":
+            common.exit_with_error(f"{path}: not a hierarchical policy")
+    return path
+
+
+def collecting_policy(path: str, quality: str, seed: int) -> common.HierarchicalPolicy:
+    return expert(quality, seed) if path == "scripted" else common.load_policy(path)
+
+
+def sha256(path: str) -> str:
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
+
+
+def diagnostics(data: dict) -> dict:
+    """How the data's HL decisions (Alg. 1 segment starts) relate to what learners can infer:
+    the agreement of the heuristic labels (common.heuristic_labels) with the collector's own HL
+    actions, and the share of decisions not among the prior's best neighbours (ties agree)."""
+    segments = common.hl_dataset(data)
+    start_priors = segments.start_priors()
+    chosen = np.take_along_axis(start_priors, segments.expert_options[:, None], axis=1)[:, 0]
+    return {"label_agreement": float((segments.labels == segments.expert_options).mean()),
+            "differs_from_prior": float((chosen < start_priors.max(axis=1)).mean()),
+            "hl_decisions": len(segments)}
+
+
 def collect(args: Args) -> dict:
     """Roll the expert out on every setting-1 pair `rollouts_per_pair` times; the dataset dict."""
-    episodes = [pair for pair in common.start_goal_pairs(1) for _ in range(args.rollouts_per_pair)]
-    policy = expert(args.quality, args.seed)
+    episodes = [pair for k, pair in enumerate(common.start_goal_pairs(1))
+                if k % 25 < args.pairs_per_layout for _ in range(args.rollouts_per_pair)]
+    path = collector_path(args)
+    policy = collecting_policy(path, args.quality, args.seed)
     parts: dict = {k: [] for k in ("observations", "actions", "next_observations", "terminals",
                                    "options")}
     successes, layout_ids, goals = [], [], []
@@ -137,24 +189,36 @@ def collect(args: Args) -> dict:
         "layouts": common.layouts()[layout_ids],
         "layout_ids": layout_ids,
         "expert_options": np.concatenate(parts["options"]).astype(np.int64),
-        "meta": common.dataset_meta(quality=args.quality, seed=args.seed,
-                                    dt=env_pointmaze.TIMESTEP * env_pointmaze.FRAME_SKIP),
+        "meta": {"quality": args.quality, "seed": args.seed,
+                 "dt": env_pointmaze.TIMESTEP * env_pointmaze.FRAME_SKIP,
+                 "collector": path if path == "scripted" else os.path.relpath(path),
+                 "collector_sha256": None if path == "scripted" else sha256(path)},
     }
 
 
 def main(args: Args) -> None:
     out = args.out or f"{args.quality}.npz"
+    if not 1 <= args.pairs_per_layout <= 25 or args.rollouts_per_pair < 1:
+        common.exit_with_error("--pairs-per-layout must be in 1..25 and --rollouts-per-pair >= 1")
+    if not os.path.isdir(os.path.dirname(os.path.abspath(out))):
+        common.exit_with_error(f"--out {out}: no such directory")
     t0 = time.time()
     data = collect(args)
+    meta = data["meta"]
+    meta["success_rate"] = float(data["terminals"].sum() / len(data["layout_ids"]))
+    meta.update(diagnostics(data))
+    data["meta"] = common.dataset_meta(**meta)
     common.save_dataset(out, data)
-    seconds = time.time() - t0
-    success = data["terminals"].sum() / len(data["layout_ids"])
     print(f"wrote {out}: {len(data['layout_ids'])} episodes, {len(data['actions'])} transitions, "
-          f"success rate {success:.3f}, {seconds:.1f} s")
+          f"success rate {meta['success_rate']:.3f}, {time.time() - t0:.1f} s")
+    print(f"collector {meta['collector']} (sha256 {meta['collector_sha256']}): heuristic labels "
+          f"agree with its HL actions on {meta['label_agreement']:.3f} of "
+          f"{meta['hl_decisions']} HL decisions; {meta['differs_from_prior']:.3f} of them are not "
+          "a best neighbour of the prior")
     if args.eval_episodes > 0:
-        results = common.evaluate_settings(expert(args.quality, args.seed + 1), args.eval_episodes,
-                                           seed=12345)
-        print("expert success rates: " + ", ".join(
+        policy = collecting_policy(meta["collector"], args.quality, args.seed + 1)
+        results = common.evaluate_settings(policy, args.eval_episodes, seed=12345)
+        print("collector success rates: " + ", ".join(
             f"setting {s}: {r['success_rate']:.3f}" for s, r in results.items()))
 
 

@@ -260,6 +260,7 @@ def rollout(policy: Policy, episodes: list, seed: int, record: bool = False) -> 
     first = [env.reset(seed=seed + k, options={"layout": lay, "start": s, "goal": g})[0]
              for k, (env, (lay, s, g)) in enumerate(zip(envs, episodes))]
     obs = {key: np.stack([o[key] for o in first]) for key in ("state", "goal", "layout")}
+    obs["state"] = obs["state"].astype(np.float32)  # policies see the states a dataset stores
     policy.reset(obs)
     n = len(envs)
     active = np.ones(n, dtype=bool)
@@ -798,6 +799,10 @@ class HLData:
 
     def z_end(self, index: np.ndarray) -> np.ndarray:
         return vrn_input(self.end_states[index], self.maps, self.episodes[index])
+
+    def start_priors(self) -> np.ndarray:
+        """(S, 4) prior values of each segment's start-tile N, E, S, W neighbours."""
+        return _neighbours(self.maps.prior, self.start_tiles, DIRECTIONS, self.episodes)
 
     def ll_inputs(self, index: np.ndarray):
         """LL features under every option (B, O, H, 17), the actions (B, H, 2) and mask (B, H)."""

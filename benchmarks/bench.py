@@ -21,7 +21,10 @@ Measures, in one process and on the same model:
       (features gathered, z^I computed per batch) from the dataset when it exists, else random
       tensors; and, when td3_bc.py is present, one TD3+BC iteration with its networks
       (td3_bc.Critic, common.DeterministicMLP) and default Args. The training steps run on
-      `--torch-threads` threads (1 by default: steadier on a shared machine).
+      `--torch-threads` threads (1 by default: steadier on a shared machine);
+  (g) train_collector.py with its default Args, both levels learning from the start: env steps/s
+      and gradient updates/s (SAC + DQN) over `--collector-steps` lockstep steps, and the same
+      loop with no updates (the acting and storing alone), as the baseline of the ratio.
 """
 
 from __future__ import annotations
@@ -57,6 +60,8 @@ class Args:
     """dataset whose batches feed the training steps (random tensors when it does not exist)"""
     train_steps: int = 300
     """gradient steps timed per network (after 10 warm-up steps)"""
+    collector_steps: int = 200
+    """lockstep steps of train_collector.py's loop timed in (g), with and without updates"""
     torch_threads: int = 1
     """torch threads of the training steps (0: torch's default); 1 is steadier on a shared box"""
     batch_size: int = 256
@@ -151,7 +156,8 @@ def bench_throughput(seconds: float, rounds: int, seed: int) -> dict:
 
 def bench_collect(seed: int) -> dict:
     start = time.perf_counter()
-    data = collect_data.collect(collect_data.Args(rollouts_per_pair=1, seed=seed))
+    data = collect_data.collect(collect_data.Args(rollouts_per_pair=1, seed=seed,
+                                                  collector="scripted"))
     seconds = time.perf_counter() - start
     transitions = len(data["actions"])
     return {"collect_episodes": len(data["layout_ids"]), "collect_transitions": transitions,
@@ -266,6 +272,32 @@ def bench_train(args: Args) -> dict:
     return result
 
 
+def bench_collector(args: Args) -> dict:
+    import train_collector
+    if args.torch_threads > 0:
+        torch.set_num_threads(args.torch_threads)
+    collector_args = train_collector.Args(seed=args.seed, hl_learning_starts=0,
+                                          ll_learning_starts=0)
+    collector = train_collector.Collector(collector_args, torch.device("cpu"))
+    collector.start_episodes()
+    while collector.hl_replay.size < collector_args.hl_batch_size:  # fill both replays
+        collector.step()
+    result = {}
+    for name, learn in (("collector_act_only", False), ("collector", True)):
+        steps, updates = collector.env_steps, collector.ll_gradient_steps + collector.hl_gradient_steps
+        start = time.perf_counter()
+        for _ in range(args.collector_steps):
+            collector.step()
+            if learn:
+                collector.update()
+        seconds = time.perf_counter() - start
+        result[f"{name}_env_steps_per_s"] = (collector.env_steps - steps) / seconds
+        result[f"{name}_updates_per_s"] = (collector.ll_gradient_steps
+                                           + collector.hl_gradient_steps - updates) / seconds
+    result["collector_num_envs"] = collector_args.num_envs
+    return result
+
+
 def main(args: Args) -> dict:
     figures: dict = {"python": platform.python_version(), "mujoco": mujoco.__version__,
                      "torch": torch.__version__, "cpus": os.cpu_count()}
@@ -280,6 +312,8 @@ def main(args: Args) -> dict:
         figures.update(bench_evaluate(args.seed))
     print("(f) training steps ...", flush=True)
     figures.update(bench_train(args))
+    print("(g) train_collector.py ...", flush=True)
+    figures.update(bench_collector(args))
     figures["total_s"] = time.perf_counter() - t0
 
     def per_s(key):
@@ -318,6 +352,12 @@ def main(args: Args) -> dict:
         (f"    bc.py --arch vrn (BCVRN, batch {args.batch_size})", rate("bc_vrn")),
         (f"    td3_bc.py (actor + twin critic, batch {args.batch_size})", rate("td3_bc")),
         ("    batches from", f"{figures['train_source']}, {figures['torch_threads']} torch threads"),
+        (f"(g) train_collector.py, {figures['collector_num_envs']} envs, SAC + DQN updates",
+         f"{figures['collector_env_steps_per_s']:.0f} env steps/s, "
+         f"{figures['collector_updates_per_s']:.1f} updates/s"),
+        ("    the same loop without updates",
+         f"{figures['collector_act_only_env_steps_per_s']:.0f} env steps/s (ratio "
+         f"{figures['collector_env_steps_per_s'] / figures['collector_act_only_env_steps_per_s']:.3f})"),
         ("total", f"{figures['total_s']:.1f} s"),
     ]
     width = max(len(name) for name, _ in rows)

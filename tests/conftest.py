@@ -20,8 +20,8 @@ def run_script(*args, timeout=300):
 def tiny_dataset(tmp_path_factory):
     """A real (small) optimal dataset: 1 rollout per setting-1 pair, collected by the CLI."""
     path = tmp_path_factory.mktemp("data") / "tiny.npz"
-    result = run_script("collect_data.py", "--rollouts-per-pair", "1", "--out", str(path),
-                        "--eval-episodes", "0")
+    result = run_script("collect_data.py", "--collector", "scripted", "--rollouts-per-pair", "1",
+                        "--out", str(path), "--eval-episodes", "0")
     assert result.returncode == 0, result.stderr
     return str(path)
 

@@ -17,10 +17,11 @@ def optimal(tiny_dataset):
 @pytest.fixture(scope="module")
 def mediocre(tmp_path_factory):
     path = tmp_path_factory.mktemp("mediocre") / "mediocre.npz"
-    result = run_script("collect_data.py", "--quality", "mediocre", "--rollouts-per-pair", "1",
+    result = run_script("collect_data.py", "--quality", "mediocre", "--collector", "scripted",
+                        "--rollouts-per-pair", "1",
                         "--out", str(path), "--eval-episodes", "0")
     assert result.returncode == 0, result.stderr
-    assert "success rate" in result.stdout.strip().splitlines()[-1]
+    assert "success rate" in result.stdout
     return common.load_dataset(str(path))
 
 
@@ -75,14 +76,9 @@ def test_expert_options_change_only_at_segment_starts(optimal, mediocre, quality
     starts = _segment_starts(data)
     options = data["expert_options"]
     segment = np.cumsum(np.isin(np.arange(len(options)), starts)) - 1
-    # the expert decided on float64 states, the data holds float32: a position within rounding of
-    # a tile edge can land in the other tile (1 step of the mediocre data here): leave those out
-    xy = data["observations"][:, :2]
-    clear = ~(np.abs(xy - np.round(xy)) < 1e-5).any(axis=1)
-    assert clear.mean() > 0.999
-    assert np.array_equal(options[clear], options[starts][segment][clear])  # constant in segments
+    assert np.array_equal(options, options[starts][segment])  # constant within each segment
     changes = np.flatnonzero(np.diff(options) != 0) + 1
-    assert np.isin(changes[clear[changes]], starts).all()
+    assert np.isin(changes, starts).all()
 
 
 def test_optimal_expert_hl_follows_the_prior(optimal):

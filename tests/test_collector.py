@@ -1,0 +1,168 @@
+"""train_collector.py: the HL return of a segment, HER against a hand-made episode, the double DQN
+target against a brute-force computation, SAC's squashed density, and a tiny run end to end
+(checkpoints that load, collect and resume)."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+import torch
+
+import common
+import train_collector as tc
+from conftest import run_script
+
+
+def test_segment_returns_match_the_sum_of_discounted_step_rewards():
+    gamma = 0.9
+    for length in range(1, common.H + 1):
+        for done in (False, True):
+            rewards = [-1.0] * length
+            if done:
+                rewards[-1] = 0.0  # the step that reaches the goal
+            expected = sum(gamma ** t * r for t, r in enumerate(rewards))
+            got = tc.segment_returns(np.array([length]), np.array([done]), gamma)[0]
+            assert got == pytest.approx(expected, rel=1e-6)
+
+
+def test_her_relabel_future_goals_on_a_hand_made_episode():
+    """Tiles (1,1) -> (1,2) -> (2,2) -> (1,2) -> (1,3): the agent comes back to (1,2)."""
+    start_tiles = np.array([[1, 1], [1, 2], [2, 2], [1, 2]])
+    end_tiles = np.array([[1, 2], [2, 2], [1, 2], [1, 3]])
+    segment, goals, dones = tc.her_relabel(start_tiles, end_tiles, 200, np.random.default_rng(0))
+    assert len(segment) == len(goals) == len(dones)
+    relabelled = {}
+    for i, goal, done in zip(segment, goals, dones):
+        assert any((end_tiles[j] == goal).all() for j in range(i, 4))  # a future end tile
+        assert not (start_tiles[i] == goal).all()  # never the tile it starts in
+        assert done == (end_tiles[i] == goal).all()
+        relabelled.setdefault(int(i), set()).add((tuple(goal), bool(done)))
+    assert relabelled == {
+        0: {((1, 2), True), ((2, 2), False), ((1, 3), False)},
+        1: {((2, 2), True), ((1, 3), False)},  # (1, 2) is its start tile: dropped
+        2: {((1, 2), True), ((1, 3), False)},
+        3: {((1, 3), True)},
+    }
+    empty = tc.her_relabel(start_tiles[:0], end_tiles[:0], 4, np.random.default_rng(0))
+    assert all(len(a) == 0 for a in empty)
+
+
+def test_double_dqn_target_matches_brute_force(rng):
+    b = 32
+    q_online, q_target = (torch.as_tensor(rng.normal(size=(b, 4)), dtype=torch.float32)
+                          for _ in range(2))
+    rewards = torch.as_tensor(rng.uniform(-10, 0, size=b), dtype=torch.float32)
+    discounts = torch.as_tensor(0.99 ** rng.integers(1, 11, size=b), dtype=torch.float32)
+    dones = torch.as_tensor(rng.random(b) < 0.3, dtype=torch.float32)
+    got = tc.double_dqn_target(q_online, q_target, rewards, discounts, dones)
+    for k in range(b):
+        best = max(range(4), key=lambda o: q_online[k, o].item())  # online network picks
+        value = 0.0 if dones[k] else discounts[k].item() * q_target[k, best].item()  # target values
+        assert got[k].item() == pytest.approx(rewards[k].item() + value, abs=1e-5)
+    assert not torch.allclose(got, rewards + (1 - dones) * discounts * q_target.max(1).values)
+
+
+def test_squashed_gaussian_density_matches_torch_distributions():
+    net = common.SquashedGaussianMLP()
+    features = torch.randn(64, common.FEATURE_DIM)
+    torch.manual_seed(0)
+    actions, log_prob = net.sample(features)
+    mean, log_std = net(features)
+    dist = torch.distributions.TransformedDistribution(
+        torch.distributions.Normal(mean, log_std.exp()), torch.distributions.TanhTransform())
+    expected = dist.log_prob(actions.clamp(-1 + 1e-6, 1 - 1e-6)).sum(-1)
+    assert (actions.abs() < 1).all()
+    assert torch.allclose(log_prob, expected, atol=1e-2)
+    assert torch.allclose(net.mean_action(features), torch.tanh(mean))
+
+
+def test_untrained_non_residual_vrn_does_not_follow_the_prior():
+    """z^I with a clear best prior neighbour: the untrained residual VRN always picks it, the
+    non-residual one only as often as chance allows."""
+    z = torch.randn(400, 6, common.CROP, common.CROP)
+    c = common.CROP // 2
+    best = torch.randint(4, (400,))
+    z[:, 1] = -20.0
+    for k in range(400):
+        di, dj = common.DIRECTIONS[best[k]]
+        z[k, 1, c, c] = -10.0
+        z[k, 1, c + di, c + dj] = -9.0
+    torch.manual_seed(0)
+    residual, plain = common.VRN(residual=True), common.VRN(residual=False)
+    assert (residual.scores(z).argmax(1) == best).float().mean() > 0.95
+    assert (plain.scores(z).argmax(1) == best).float().mean() < 0.6
+
+
+TINY = ["--total-steps", "1200", "--checkpoint-every", "600", "--num-envs", "4",
+        "--eval-episodes", "1", "--ll-learning-starts", "200", "--hl-learning-starts", "400",
+        "--hl-batch-size", "8", "--ll-batch-size", "16", "--hl-update-every", "1"]
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("collector") / "run"
+    result = run_script("train_collector.py", *TINY, "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    return out, result
+
+
+def test_tiny_run_writes_checkpoints_that_load_and_collect(tiny_run, tmp_path):
+    out, result = tiny_run
+    assert "env steps/s" in result.stdout + result.stderr
+    with open(out / "collector.json") as f:
+        history = json.load(f)["checkpoints"]
+    assert [h["env_steps"] for h in history] == [600, 1200]
+    assert all(0.0 <= h["success_setting_1"] <= 1.0 for h in history)
+    assert os.path.getsize(out / "learning_curve.png") > 0
+    checkpoint = common.load_checkpoint(str(out / history[-1]["checkpoint"]))
+    assert checkpoint["algorithm"] == "collector" and checkpoint["env_steps"] == 1200
+    policy = common.load_policy(str(out / history[-1]["checkpoint"]))
+    assert isinstance(policy, common.HierarchicalPolicy)
+    data_path = tmp_path / "from_collector.npz"
+    collected = run_script("collect_data.py", "--collector", str(out / history[-1]["checkpoint"]),
+                           "--rollouts-per-pair", "1", "--out", str(data_path),
+                           "--eval-episodes", "0", "--pairs-per-layout", "1")
+    assert collected.returncode == 0, collected.stderr
+    data = common.load_dataset(str(data_path))
+    meta = data["meta"]
+    assert meta["collector_sha256"] and 0 <= meta["label_agreement"] <= 1
+    assert 0 <= meta["differs_from_prior"] <= 1 and 0 <= meta["success_rate"] <= 1
+    assert np.array_equal(data["layout_ids"], np.arange(common.NUM_DATA_LAYOUTS))
+    assert meta["collector"].endswith(history[-1]["checkpoint"])
+
+
+def test_select_copies_the_last_and_the_nearest_to_mediocre(tiny_run, tmp_path):
+    out, _ = tiny_run
+    with open(out / "collector.json") as f:
+        history = json.load(f)["checkpoints"]
+    result = run_script("train_collector.py", "--select", str(out), "--collectors-dir",
+                        str(tmp_path), "--eval-episodes", "1",
+                        "--mediocre-success", str(history[0]["success_setting_1"]))
+    assert result.returncode == 0, result.stderr
+    with open(tmp_path / "collectors.json") as f:
+        summary = json.load(f)
+    assert summary["optimal"]["source"] == history[-1]["checkpoint"]
+    first, last = history
+    tie = first["success_setting_1"] == last["success_setting_1"]
+    assert summary["mediocre"]["source"] == (last if tie else first)["checkpoint"]  # ties: later
+    assert set(summary["optimal"]["success"]) == {"setting_1", "setting_2", "setting_3"}
+    for quality in ("optimal", "mediocre"):
+        assert isinstance(common.load_policy(str(tmp_path / f"{quality}.pt")),
+                          common.HierarchicalPolicy)
+
+
+def test_tiny_run_resumes_and_refuses_to_overwrite(tiny_run, tmp_path):
+    out, _ = tiny_run
+    again = run_script("train_collector.py", *TINY, "--out", str(out))
+    assert again.returncode == 2 and "--resume" in again.stderr
+    resumed_out = tmp_path / "resumed"
+    import shutil
+    shutil.copytree(out, resumed_out)
+    args = [a if a != "1200" else "1800" for a in TINY]
+    resumed = run_script("train_collector.py", *args, "--out", str(resumed_out), "--resume")
+    assert resumed.returncode == 0, resumed.stderr
+    with open(resumed_out / "collector.json") as f:
+        history = json.load(f)["checkpoints"]
+    assert [h["env_steps"] for h in history] == [600, 1200, 1800]
+    assert history[-1]["wall_time_s"] >= history[1]["wall_time_s"]

@@ -1,0 +1,669 @@
+"""The data collector of Sect. 5.2: a hierarchical policy (Sect. 3.2) trained online on setting 1.
+
+HL: the VRN (non-residual form, `common.VRN(residual=False)`) trained by double DQN [34] with HER
+[1] ("future" goals: tiles the episode reached later, the prior recomputed for each), acting by
+epsilon-greedy argmax while training and by argmax when evaluated. LL: the MLP
+`common.SquashedGaussianMLP` trained by SAC [17] (twin critics, automatic entropy tuning) on the
+sub-goal task. The HL decides exactly at Algorithm 1's segment starts (episode start, tile change,
+H steps), from the same z^I (`common.vrn_input`), and the LL sees the same features
+(`common.ll_features`) as the offline learners, so its data fits their generative model.
+
+LL sub-task, as the LL sees it: the sub-episode ends when the agent leaves the tile where the HL
+action began; reward +1 if it entered the sub-goal tile, else 0 (gamma 0.95, so sooner is
+better). Running out of the H steps does not end it (the critic bootstraps). A -1 for entering
+another tile was tried first: early on most tile changes are wrong, and SAC learned to stand
+still (mean speed 0.01 tiles/s after 100k steps).
+HL transition of a segment: r^Z and gamma^Z of Eq. (5) from the env's reward (-1 per step, 0 on
+the step that reaches the goal), done only on reaching the goal.
+
+Every --checkpoint-every env steps it saves `checkpoint_STEPS.pt` (loads with
+`common.load_policy`), evaluates it on setting 1 and rewrites `collector.json` (every checkpoint
+with its success) and `learning_curve.png`; `train_state.pt` (networks, optimisers, buffers,
+counters, RNG) lets `--resume` continue a stopped run (episodes in flight restart).
+
+    python train_collector.py                                    # runs/collector-s0
+    python train_collector.py --eval-only --checkpoint runs/collector-s0/checkpoint_2000000.pt
+    python train_collector.py --select runs/collector-s0     # -> collectors/{optimal,mediocre}.pt
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+import tyro
+from tqdm import tqdm
+
+import collect_data
+import common
+from env_pointmaze import PointMazeEnv
+
+ALGORITHM = "collector"
+
+
+@dataclass
+class Args:
+    total_steps: int = 2_000_000
+    """environment steps of the whole run (all envs together)"""
+    checkpoint_every: int = 50_000
+    """save a checkpoint and evaluate it on setting 1 every this many env steps"""
+    seed: int = 0
+    """seed of the networks, the exploration and the episodes"""
+    out: str | None = None
+    """run folder (default: runs/collector-sSEED)"""
+    resume: bool = False
+    """continue the run in --out from its train_state.pt"""
+    cuda: bool = False
+    """train on the GPU (the simulation runs on the CPU either way)"""
+    num_envs: int = 8
+    """environments stepped in lockstep"""
+    eval_episodes: int = 10
+    """evaluation episodes per layout of setting 1 at each checkpoint (12 layouts)"""
+    eval_only: bool = False
+    """only evaluate --checkpoint on setting 1, with its own HL and with the prior-following HL"""
+    checkpoint: str | None = None
+    """the checkpoint that --eval-only evaluates"""
+    select: str | None = None
+    """a run folder: copy its last checkpoint (optimal) and the one whose setting-1 success is
+    nearest --mediocre-success (mediocre) to collectors/, with their success in the 3 settings"""
+    mediocre_success: float = 0.70
+    """the setting-1 success of the paper's mediocre collector (Sect. 5.2)"""
+    collectors_dir: str = "collectors"
+    """where --select writes optimal.pt, mediocre.pt and collectors.json"""
+
+    hl_channels: int = common.VRN_CHANNELS
+    """hidden channels of the HL VRN's 3x3 convolutions"""
+    hl_learning_rate: float = 3e-4
+    """Adam learning rate of the HL VRN"""
+    hl_batch_size: int = 64
+    """HL transitions per DQN gradient step"""
+    hl_buffer_size: int = 300_000
+    """HL replay capacity (real and relabelled transitions)"""
+    hl_gamma: float = 0.99
+    """discount per env step; an HL segment of L steps is discounted by gamma^L (Eq. 5)"""
+    hl_tau: float = 0.005
+    """Polyak rate of the HL target network, every HL gradient step"""
+    hl_learning_starts: int = 50_000
+    """env steps before the HL learns and stops acting uniformly at random (the LL pre-trains on
+    these random sub-goals)"""
+    hl_update_every: int = 4
+    """lockstep steps of the envs per HL gradient step"""
+    her_k: int = 4
+    """HER: relabelled copies of each HL transition ("future" goals)"""
+    epsilon_start: float = 1.0
+    """HL exploration rate when the HL starts learning"""
+    epsilon_end: float = 0.02
+    """final HL exploration rate"""
+    exploration_fraction: float = 0.5
+    """fraction of the steps after --hl-learning-starts over which epsilon decays linearly"""
+
+    ll_hidden: int = 128
+    """width of the two hidden layers of the SAC actor (the LL policy) and critics"""
+    ll_policy_lr: float = 3e-4
+    """Adam learning rate of the SAC actor"""
+    ll_q_lr: float = 1e-3
+    """Adam learning rate of the SAC critics and of the entropy weight"""
+    ll_batch_size: int = 256
+    """LL transitions per SAC gradient step"""
+    ll_buffer_size: int = 1_000_000
+    """LL replay capacity"""
+    ll_gamma: float = 0.95
+    """discount of the LL sub-task"""
+    ll_tau: float = 0.005
+    """Polyak rate of the SAC target critics"""
+    ll_learning_starts: int = 5_000
+    """env steps of uniformly random LL actions before SAC learns"""
+    ll_updates: int = 1
+    """SAC gradient steps per lockstep step of the envs"""
+    target_entropy: float = -2.0
+    """SAC's entropy target (the action has 2 dimensions)"""
+
+
+# ----------------------------------------------------------------------------------------------
+# The maps of every (data layout, goal), so that HER can relabel to any reached tile
+# ----------------------------------------------------------------------------------------------
+
+
+class GoalMaps:
+    """common.EpisodeMaps with a row for every free tile of every data layout as goal, its prior
+    computed when the row is first asked for; `of(layout_id, goal)` -> the row."""
+
+    def __init__(self):
+        self.index, layouts, goals = [], [], []
+        for lid in range(common.NUM_DATA_LAYOUTS):
+            layout = common.layouts()[lid]
+            index = np.full((common.GRID, common.GRID), -1, dtype=np.int64)
+            for tile in np.argwhere(~layout):
+                index[tuple(tile)] = len(goals)
+                layouts.append(lid)
+                goals.append(tile)
+            self.index.append(index)
+        self.layout_ids, self.goals = np.array(layouts), np.array(goals)
+        walls = np.pad(common.layouts()[:common.NUM_DATA_LAYOUTS], ((0, 0), (common.PAD,) * 2,
+                       (common.PAD,) * 2), constant_values=True).astype(np.float32)
+        self.maps = common.EpisodeMaps(walls[self.layout_ids],
+                                       np.zeros_like(walls[self.layout_ids]))
+        self.ready = np.zeros(len(goals), dtype=bool)
+
+    def of(self, layout_id: int, goal) -> int:
+        row = int(self.index[layout_id][goal[0], goal[1]])
+        self.prepare([row])
+        return row
+
+    def prepare(self, rows) -> None:
+        """Compute the priors of `rows` that are not there yet."""
+        for row in np.unique(rows)[~self.ready[np.unique(rows)]]:
+            built = common.EpisodeMaps.build(common.layouts()[self.layout_ids[row]][None],
+                                             self.goals[row][None])
+            self.maps.prior[row], self.ready[row] = built.prior[0], True
+
+
+# ----------------------------------------------------------------------------------------------
+# HL: segment returns (Eq. 5), HER, the double DQN target
+# ----------------------------------------------------------------------------------------------
+
+
+def segment_returns(lengths: np.ndarray, dones: np.ndarray, gamma: float) -> np.ndarray:
+    """r^Z of Eq. (5) under the env's reward: -1 for each step, 0 for the step reaching the goal."""
+    paid = lengths - dones.astype(np.int64)
+    return (-(1.0 - gamma ** paid) / (1.0 - gamma)).astype(np.float32)
+
+
+def her_relabel(start_tiles: np.ndarray, end_tiles: np.ndarray, k: int, rng: np.random.Generator):
+    """HER, "future" strategy, on one episode's HL segments: k goals per segment i drawn from the
+    end tiles of segments i..last. A goal equal to segment i's start tile is dropped (under it the
+    episode had already ended). Returns (segment index, goal tile, done) of the relabelled copies;
+    done where the segment ends in its goal."""
+    n = len(start_tiles)
+    if n == 0 or k == 0:
+        return np.zeros(0, np.int64), np.zeros((0, 2), np.int64), np.zeros(0, bool)
+    segment = np.repeat(np.arange(n), k)
+    future = segment + (rng.random(len(segment)) * (n - segment)).astype(np.int64)
+    goals = end_tiles[future]
+    keep = (goals != start_tiles[segment]).any(axis=1)
+    segment, goals = segment[keep], goals[keep]
+    return segment, goals, (end_tiles[segment] == goals).all(axis=1)
+
+
+def double_dqn_target(q_next_online: torch.Tensor, q_next_target: torch.Tensor,
+                      rewards: torch.Tensor, discounts: torch.Tensor, dones: torch.Tensor):
+    """r^Z + (1 - d) gamma^Z Q_target(z', argmax_o Q_online(z', o)) (van Hasselt et al.)."""
+    best = q_next_online.argmax(dim=1, keepdim=True)
+    return rewards + (1.0 - dones) * discounts * q_next_target.gather(1, best)[:, 0]
+
+
+class Replay:
+    """A ring buffer of named numpy arrays."""
+
+    def __init__(self, capacity: int, **fields):
+        self.data = {k: np.zeros((capacity, *shape), dtype) for k, (shape, dtype) in fields.items()}
+        self.capacity, self.size, self.pos = capacity, 0, 0
+
+    def add(self, **batch) -> None:
+        n = len(next(iter(batch.values())))
+        rows = (self.pos + np.arange(n)) % self.capacity
+        for k, v in batch.items():
+            self.data[k][rows] = v
+        self.pos = (self.pos + n) % self.capacity
+        self.size = min(self.size + n, self.capacity)
+
+    def sample(self, rng: np.random.Generator, n: int) -> dict:
+        rows = rng.integers(self.size, size=n)
+        return {k: v[rows] for k, v in self.data.items()}
+
+    def state(self) -> dict:
+        return {"data": {k: v[:self.size] for k, v in self.data.items()}, "pos": self.pos}
+
+    def load(self, state: dict) -> None:
+        for k, v in state["data"].items():
+            self.data[k][:len(v)] = v
+        self.size, self.pos = len(next(iter(state["data"].values()))), state["pos"]
+
+
+# ----------------------------------------------------------------------------------------------
+# LL: SAC
+# ----------------------------------------------------------------------------------------------
+
+
+class SoftQ(nn.Module):
+    def __init__(self, hidden: int):
+        super().__init__()
+        self.body = common.mlp(common.FEATURE_DIM + 2, 1, hidden)
+
+    def forward(self, features, actions):
+        return self.body(torch.cat([features, actions], dim=1))[:, 0]
+
+
+class SAC:
+    """SAC with twin critics and a tuned entropy weight (CleanRL's sac_continuous_action)."""
+
+    def __init__(self, args: Args, device: torch.device):
+        self.args = args
+        self.actor = common.SquashedGaussianMLP(hidden=args.ll_hidden).to(device)
+        self.q1, self.q2 = SoftQ(args.ll_hidden).to(device), SoftQ(args.ll_hidden).to(device)
+        self.q1_target, self.q2_target = copy.deepcopy(self.q1), copy.deepcopy(self.q2)
+        self.log_alpha = torch.zeros(1, requires_grad=True, device=device)
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=args.ll_policy_lr)
+        self.q_optimizer = torch.optim.Adam([*self.q1.parameters(), *self.q2.parameters()],
+                                            lr=args.ll_q_lr)
+        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=args.ll_q_lr)
+
+    def update(self, batch: dict) -> dict:
+        f, a, r, f_next, d = (batch[k] for k in ("features", "actions", "rewards",
+                                                  "next_features", "dones"))
+        alpha = self.log_alpha.exp().detach()
+        with torch.no_grad():
+            a_next, logp_next = self.actor.sample(f_next)
+            q_next = torch.min(self.q1_target(f_next, a_next), self.q2_target(f_next, a_next))
+            target = r + (1.0 - d) * self.args.ll_gamma * (q_next - alpha * logp_next)
+        q_loss = F.mse_loss(self.q1(f, a), target) + F.mse_loss(self.q2(f, a), target)
+        self.q_optimizer.zero_grad()
+        q_loss.backward()
+        self.q_optimizer.step()
+
+        actions, logp = self.actor.sample(f)
+        actor_loss = (alpha * logp - torch.min(self.q1(f, actions), self.q2(f, actions))).mean()
+        self.actor_optimizer.zero_grad()
+        actor_loss.backward()
+        self.actor_optimizer.step()
+        alpha_loss = -(self.log_alpha.exp() * (logp.detach() + self.args.target_entropy)).mean()
+        self.alpha_optimizer.zero_grad()
+        alpha_loss.backward()
+        self.alpha_optimizer.step()
+        common.polyak_update(self.q1_target, self.q1, self.args.ll_tau)
+        common.polyak_update(self.q2_target, self.q2, self.args.ll_tau)
+        return {"losses/ll_q": q_loss.item(), "losses/ll_actor": actor_loss.item(),
+                "losses/alpha": alpha.item()}
+
+    def modules(self) -> dict:
+        return {"actor": self.actor, "q1": self.q1, "q2": self.q2, "q1_target": self.q1_target,
+                "q2_target": self.q2_target, "actor_optimizer": self.actor_optimizer,
+                "q_optimizer": self.q_optimizer, "alpha_optimizer": self.alpha_optimizer}
+
+
+# ----------------------------------------------------------------------------------------------
+# Training
+# ----------------------------------------------------------------------------------------------
+
+
+class Collector:
+    """The online hierarchical learner: lockstep envs, the HL and LL replays and updates."""
+
+    def __init__(self, args: Args, device: torch.device):
+        self.args, self.device = args, device
+        self.rng = np.random.default_rng(args.seed)
+        self.goal_maps = GoalMaps()
+        self.pairs = common.start_goal_pairs(1)
+        self.hl = common.VRN(channels=args.hl_channels, residual=False).to(device)
+        self.hl_target = copy.deepcopy(self.hl)
+        self.hl_optimizer = torch.optim.Adam(self.hl.parameters(), lr=args.hl_learning_rate)
+        self.sac = SAC(args, device)
+        f = common.FEATURE_DIM
+        self.hl_replay = Replay(args.hl_buffer_size, start_states=((6,), np.float32),
+                                end_states=((6,), np.float32), maps=((), np.int64),
+                                options=((), np.int64), rewards=((), np.float32),
+                                discounts=((), np.float32), dones=((), np.float32))
+        self.ll_replay = Replay(args.ll_buffer_size, features=((f,), np.float32),
+                                actions=((2,), np.float32), rewards=((), np.float32),
+                                next_features=((f,), np.float32), dones=((), np.float32))
+        self.env_steps = self.hl_gradient_steps = self.ll_gradient_steps = 0
+        self.episodes = self.successes = self.ll_ends = self.ll_hits = 0
+        self.wall_time_before = 0.0  # seconds of training before a --resume
+        self.envs = [PointMazeEnv() for _ in range(args.num_envs)]
+
+    # -- episodes -------------------------------------------------------------------------------
+
+    def start_episodes(self) -> None:
+        n = self.args.num_envs
+        self.states = np.zeros((n, 6))
+        self.layout_ids = np.zeros(n, dtype=np.int64)
+        self.map_rows = np.zeros(n, dtype=np.int64)
+        self.episode_steps = np.zeros(n, dtype=np.int64)
+        self.options = np.zeros(n, dtype=np.int64)
+        self.segment_tiles = np.zeros((n, 2), dtype=np.int64)
+        self.segment_states = np.zeros((n, 6))
+        self.segment_steps = np.zeros(n, dtype=np.int64)
+        self.segments: list[list] = [[] for _ in range(n)]
+        seed = int(self.rng.integers(2**31))
+        for k in range(n):
+            self.reset_env(k, seed + k)
+
+    def reset_env(self, k: int, seed: int | None = None) -> None:
+        lid, start, goal = self.pairs[int(self.rng.integers(len(self.pairs)))]
+        obs, _ = self.envs[k].reset(seed=seed, options={"layout": lid, "start": start,
+                                                        "goal": goal})
+        self.states[k] = obs["state"]
+        self.layout_ids[k], self.map_rows[k] = lid, self.goal_maps.of(lid, goal)
+        self.episode_steps[k] = 0
+        self.segments[k] = []
+        self.segment_steps[k] = common.H  # forces an HL decision at the episode start
+
+    def epsilon(self) -> float:
+        a = self.args
+        if self.env_steps < a.hl_learning_starts:
+            return 1.0
+        decay = max(1, int(a.exploration_fraction * (a.total_steps - a.hl_learning_starts)))
+        progress = min(1.0, (self.env_steps - a.hl_learning_starts) / decay)
+        return a.epsilon_start + progress * (a.epsilon_end - a.epsilon_start)
+
+    def choose_options(self, rows: np.ndarray) -> np.ndarray:
+        """Epsilon-greedy argmax of the VRN's Q at z^I (Alg. 1's segment starts)."""
+        options = self.rng.integers(common.NUM_OPTIONS, size=len(rows))
+        greedy = self.rng.random(len(rows)) >= self.epsilon()
+        if greedy.any():
+            z = common.vrn_input(self.states[rows[greedy]], self.goal_maps.maps,
+                                 self.map_rows[rows[greedy]])
+            with torch.no_grad():
+                q = self.hl.scores(torch.as_tensor(z, device=self.device))
+            options[greedy] = q.argmax(dim=1).cpu().numpy()
+        return options
+
+    def close_segment(self, k: int, end_state: np.ndarray, done: bool) -> None:
+        self.segments[k].append((self.segment_states[k].copy(), int(self.options[k]),
+                                 int(self.segment_steps[k]), end_state.copy(), done))
+
+    def store_episode(self, k: int) -> None:
+        """The episode's HL transitions, real and HER-relabelled, into the HL replay."""
+        starts, options, lengths, ends, dones = (np.array(v) for v in zip(*self.segments[k]))
+        lid = int(self.layout_ids[k])
+        start_tiles, end_tiles = common.tiles_of(starts[:, :2]), common.tiles_of(ends[:, :2])
+        index, goals, her_dones = her_relabel(start_tiles, end_tiles, self.args.her_k, self.rng)
+        rows = np.concatenate([np.arange(len(starts)), index])
+        dones = np.concatenate([dones, her_dones])
+        maps = np.concatenate([np.full(len(starts), self.map_rows[k]),
+                               [self.goal_maps.of(lid, g) for g in goals]]).astype(np.int64)
+        self.hl_replay.add(
+            start_states=starts[rows], end_states=ends[rows], maps=maps, options=options[rows],
+            rewards=segment_returns(lengths[rows], dones, self.args.hl_gamma),
+            discounts=(self.args.hl_gamma ** lengths[rows]).astype(np.float32),
+            dones=dones.astype(np.float32))
+
+    def step(self) -> None:
+        """One lockstep step of all envs: HL decisions where segments start, LL actions, storage."""
+        tiles = common.tiles_of(self.states[:, :2])
+        new = (tiles != self.segment_tiles).any(axis=1) | (self.segment_steps >= common.H)
+        for k in np.flatnonzero(new & (self.episode_steps > 0)):  # the previous segment ends here
+            self.close_segment(k, self.states[k], False)
+        if new.any():
+            rows = np.flatnonzero(new)
+            self.options[rows] = self.choose_options(rows)
+            self.segment_tiles[rows], self.segment_states[rows] = tiles[rows], self.states[rows]
+            self.segment_steps[rows] = 0
+        subgoals = self.segment_tiles + common.DIRECTIONS[self.options]
+        features = common.ll_features(self.states, subgoals, self.goal_maps.maps, self.map_rows)
+        if self.env_steps < self.args.ll_learning_starts:
+            actions = self.rng.uniform(-1, 1, size=(len(self.envs), 2)).astype(np.float32)
+        else:
+            with torch.no_grad():
+                actions = self.sac.actor.sample(torch.as_tensor(features, device=self.device))[0]
+            actions = actions.cpu().numpy()
+        next_states = self.states.copy()
+        terminated = np.zeros(len(self.envs), dtype=bool)
+        for k, env in enumerate(self.envs):
+            obs, _, terminated[k], _, _ = env.step(actions[k])
+            next_states[k] = obs["state"]
+        self.episode_steps += 1
+        self.segment_steps += 1
+        self.env_steps += len(self.envs)
+
+        next_tiles = common.tiles_of(next_states[:, :2])
+        left = (next_tiles != self.segment_tiles).any(axis=1)  # the LL sub-episode ends
+        hit = (next_tiles == subgoals).all(axis=1)
+        ll_rewards = hit.astype(np.float32)
+        self.ll_ends += int(left.sum())
+        self.ll_hits += int(hit.sum())
+        self.ll_replay.add(
+            features=features, actions=actions, rewards=ll_rewards,
+            next_features=common.ll_features(next_states, subgoals, self.goal_maps.maps,
+                                             self.map_rows),
+            dones=left.astype(np.float32))
+        self.states = next_states
+        for k in np.flatnonzero(terminated | (self.episode_steps >= common.T_MAX)):
+            self.close_segment(k, next_states[k], bool(terminated[k]))
+            self.store_episode(k)
+            self.episodes += 1
+            self.successes += int(terminated[k])
+            self.reset_env(k)
+
+    # -- updates --------------------------------------------------------------------------------
+
+    def tensors(self, batch: dict) -> dict:
+        return {k: torch.as_tensor(v, device=self.device) for k, v in batch.items()}
+
+    def update_hl(self) -> dict:
+        batch = self.hl_replay.sample(self.rng, self.args.hl_batch_size)
+        maps = self.goal_maps.maps
+        z = torch.as_tensor(common.vrn_input(batch["start_states"], maps, batch["maps"]),
+                            device=self.device)
+        z_next = torch.as_tensor(common.vrn_input(batch["end_states"], maps, batch["maps"]),
+                                 device=self.device)
+        b = self.tensors(batch)
+        with torch.no_grad():
+            target = double_dqn_target(self.hl.scores(z_next), self.hl_target.scores(z_next),
+                                       b["rewards"], b["discounts"], b["dones"])
+        q = self.hl.scores(z).gather(1, b["options"][:, None])[:, 0]
+        loss = F.smooth_l1_loss(q, target)
+        self.hl_optimizer.zero_grad()
+        loss.backward()
+        self.hl_optimizer.step()
+        common.polyak_update(self.hl_target, self.hl, self.args.hl_tau)
+        self.hl_gradient_steps += 1
+        return {"losses/hl_td": loss.item(), "losses/hl_q": q.mean().item()}
+
+    def update(self) -> dict:
+        logs = {}
+        if self.env_steps >= self.args.ll_learning_starts:
+            for _ in range(self.args.ll_updates):
+                logs = self.sac.update(self.tensors(self.ll_replay.sample(
+                    self.rng, self.args.ll_batch_size)))
+                self.ll_gradient_steps += 1
+        if (self.env_steps >= self.args.hl_learning_starts and self.hl_replay.size > 0
+                and (self.env_steps // self.args.num_envs) % self.args.hl_update_every == 0):
+            logs.update(self.update_hl())
+        return logs
+
+    # -- checkpoints ----------------------------------------------------------------------------
+
+    def policy_entry(self) -> dict:
+        return common.hierarchical_entry(self.hl, self.sac.actor)
+
+    def state(self) -> dict:
+        modules = {"hl": self.hl, "hl_target": self.hl_target, "hl_optimizer": self.hl_optimizer,
+                   **{f"sac_{k}": v for k, v in self.sac.modules().items()}}
+        return {"modules": {k: v.state_dict() for k, v in modules.items()},
+                "log_alpha": self.sac.log_alpha.detach().cpu(),
+                "hl_replay": self.hl_replay.state(), "ll_replay": self.ll_replay.state(),
+                "counters": [self.env_steps, self.hl_gradient_steps, self.ll_gradient_steps,
+                             self.episodes, self.successes, self.wall_time],
+                "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state()}
+
+    def load(self, state: dict) -> None:
+        modules = {"hl": self.hl, "hl_target": self.hl_target, "hl_optimizer": self.hl_optimizer,
+                   **{f"sac_{k}": v for k, v in self.sac.modules().items()}}
+        for k, v in modules.items():
+            v.load_state_dict(state["modules"][k])
+        with torch.no_grad():
+            self.sac.log_alpha.copy_(state["log_alpha"])
+        self.hl_replay.load(state["hl_replay"])
+        self.goal_maps.prepare(self.hl_replay.data["maps"][:self.hl_replay.size])
+        self.ll_replay.load(state["ll_replay"])
+        (self.env_steps, self.hl_gradient_steps, self.ll_gradient_steps, self.episodes,
+         self.successes, self.wall_time_before) = state["counters"]
+        self.rng.bit_generator.state = state["rng"]
+        torch.set_rng_state(state["torch_rng"])
+
+
+def evaluate_setting1(policy_entry: dict, episodes_per_layout: int, seed: int,
+                      hl: str = "own") -> dict:
+    """Success on setting 1 with the checkpoint's HL ("own") or the prior-following HL ("prior")
+    over the checkpoint's LL; deterministic actions."""
+    policy = common.policy_from_entry(policy_entry)
+    if hl == "prior":
+        policy = common.HierarchicalPolicy(collect_data.PriorFollowingHL(0.0, seed),
+                                           policy.low_level)
+    return common.evaluate(policy, common.evaluation_episodes(1, episodes_per_layout, seed), seed)
+
+
+def plot_curve(path: str, history: list) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot([h["env_steps"] for h in history], [h["success_setting_1"] for h in history], "o-")
+    for level, label in ((0.70, "mediocre (0.70)"), (0.97, "optimal (0.97)")):
+        ax.axhline(level, color="grey", lw=0.8, ls="--")
+        ax.text(0, level + 0.01, label, fontsize=8, color="grey")
+    ax.set(xlabel="environment steps", ylabel="success, setting 1", ylim=(0, 1.05),
+           title="train_collector.py: checkpoints evaluated on setting 1")
+    fig.tight_layout()
+    fig.savefig(path + ".tmp.png", dpi=120)
+    plt.close(fig)
+    os.replace(path + ".tmp.png", path)
+
+
+def eval_only(args: Args) -> None:
+    if args.checkpoint is None:
+        common.exit_with_error("--eval-only needs --checkpoint PATH")
+    entry = common.load_checkpoint_or_exit(args.checkpoint)["policy"]
+    if entry["kind"] != "hierarchical":
+        common.exit_with_error(f"{args.checkpoint}: not a hierarchical checkpoint")
+    seed = common.EVAL_SEED + 1000 * args.seed
+    own = evaluate_setting1(entry, args.eval_episodes, seed)
+    prior = evaluate_setting1(entry, args.eval_episodes, seed, hl="prior")
+    n = 12 * args.eval_episodes
+    print(f"setting 1, {n} episodes, same LL: its own HL {own['success_rate']:.3f} "
+          f"(mean length {own['mean_length']:.0f}); prior-following HL {prior['success_rate']:.3f} "
+          f"(mean length {prior['mean_length']:.0f})")
+
+
+def select(args: Args) -> None:
+    """The collectors of collect_data.py: collectors/optimal.pt and collectors/mediocre.pt."""
+    import shutil
+    try:
+        with open(os.path.join(args.select, "collector.json")) as f:
+            history = json.load(f)["checkpoints"]
+    except (OSError, ValueError, KeyError) as error:
+        common.exit_with_error(f"--select {args.select}: no readable collector.json ({error})")
+    chosen = {"optimal": history[-1],
+              "mediocre": min(history, key=lambda h: (abs(h["success_setting_1"]
+                                                          - args.mediocre_success),
+                                                      -h["env_steps"]))}
+    os.makedirs(args.collectors_dir, exist_ok=True)
+    summary = {}
+    for quality, point in chosen.items():
+        target = os.path.join(args.collectors_dir, f"{quality}.pt")
+        shutil.copyfile(os.path.join(args.select, point["checkpoint"]), target)
+        policy = common.load_policy(target)
+        rates = common.evaluate_settings(policy, args.eval_episodes,
+                                         common.EVAL_SEED + 1000 * args.seed)
+        summary[quality] = {"source": point["checkpoint"], "env_steps": point["env_steps"],
+                            "sha256": collect_data.sha256(target),
+                            "success_during_training": point["success_setting_1"],
+                            "success": {f"setting_{k}": r["success_rate"]
+                                        for k, r in rates.items()},
+                            "episodes_per_setting": 12 * args.eval_episodes}
+        print(f"{target}: {point['checkpoint']}, success " + ", ".join(
+            f"setting {k}: {r['success_rate']:.3f}" for k, r in rates.items()))
+    with open(os.path.join(args.collectors_dir, "collectors.json"), "w") as f:
+        json.dump({"run": args.select, **summary}, f, indent=2)
+
+
+def main(args: Args) -> None:
+    if args.eval_only:
+        return eval_only(args)
+    if args.select:
+        return select(args)
+    for name in ("total_steps", "checkpoint_every", "num_envs", "eval_episodes",
+                 "hl_batch_size", "ll_batch_size", "hl_buffer_size", "ll_buffer_size"):
+        if getattr(args, name) <= 0:
+            common.exit_with_error(f"--{name.replace('_', '-')} must be positive")
+    out = args.out or os.path.join("runs", f"{ALGORITHM}-s{args.seed}")
+    state_path = os.path.join(out, "train_state.pt")
+    if os.path.exists(state_path) and not args.resume:
+        common.exit_with_error(f"{out} holds a run already: --resume continues it, or choose "
+                               "another --out")
+    if args.resume and not os.path.exists(state_path):
+        common.exit_with_error(f"--resume: no {state_path}")
+    os.makedirs(out, exist_ok=True)
+    common.seed_everything(args.seed)
+    device = torch.device("cuda" if args.cuda else "cpu")
+    if args.cuda and not torch.cuda.is_available():
+        common.exit_with_error("--cuda given but no CUDA device is available")
+    collector = Collector(args, device)
+    history: list = []
+    if args.resume:
+        collector.load(torch.load(state_path, weights_only=False))
+        with open(os.path.join(out, "collector.json")) as f:
+            history = json.load(f)["checkpoints"]
+        print(f"resuming {out} at {collector.env_steps} env steps")
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+        writer = SummaryWriter(out)
+    except ImportError:
+        writer = None
+    collector.start_episodes()
+    start, steps_at_start = time.time(), collector.env_steps
+    updates_at_start = collector.ll_gradient_steps + collector.hl_gradient_steps
+    next_checkpoint = (collector.env_steps // args.checkpoint_every + 1) * args.checkpoint_every
+    bar = tqdm(total=args.total_steps, initial=collector.env_steps, desc=ALGORITHM, unit="step",
+               mininterval=5)
+    while collector.env_steps < args.total_steps:
+        before = collector.env_steps
+        collector.step()
+        logs = collector.update()
+        bar.update(collector.env_steps - before)
+        if writer is not None and collector.env_steps % 1000 < args.num_envs:
+            for tag, value in {**logs, "charts/epsilon": collector.epsilon()}.items():
+                writer.add_scalar(tag, value, collector.env_steps)
+        if collector.env_steps >= next_checkpoint or collector.env_steps >= args.total_steps:
+            next_checkpoint += args.checkpoint_every
+            seconds = time.time() - start
+            steps_per_s = (collector.env_steps - steps_at_start) / seconds
+            updates_per_s = (collector.ll_gradient_steps + collector.hl_gradient_steps
+                             - updates_at_start) / seconds
+            path = os.path.join(out, f"checkpoint_{collector.env_steps:07d}.pt")
+            common.save_checkpoint(path, ALGORITHM, args, collector.policy_entry(),
+                                   env_steps=collector.env_steps)
+            result = evaluate_setting1(collector.policy_entry(), args.eval_episodes,
+                                       common.EVAL_SEED + 1000 * args.seed)
+            history.append({
+                "env_steps": collector.env_steps, "checkpoint": os.path.basename(path),
+                "success_setting_1": result["success_rate"], "mean_length": result["mean_length"],
+                "training_success": collector.successes / max(1, collector.episodes),
+                "ll_subgoal_hits": collector.ll_hits / max(1, collector.ll_ends),
+                "epsilon": collector.epsilon(), "alpha": float(collector.sac.log_alpha.exp()),
+                "hl_gradient_steps": collector.hl_gradient_steps,
+                "ll_gradient_steps": collector.ll_gradient_steps,
+                "env_steps_per_s": round(steps_per_s, 1), "updates_per_s": round(updates_per_s, 1),
+                "wall_time_s": round(collector.wall_time_before + seconds, 1)})
+            collector.episodes = collector.successes = collector.ll_ends = collector.ll_hits = 0
+            collector.wall_time = collector.wall_time_before + seconds
+            torch.save(collector.state(), state_path + ".tmp")
+            os.replace(state_path + ".tmp", state_path)
+            tmp = os.path.join(out, "collector.json.tmp")
+            with open(tmp, "w") as f:
+                json.dump({"args": asdict(args), "checkpoints": history}, f, indent=2)
+            os.replace(tmp, os.path.join(out, "collector.json"))
+            plot_curve(os.path.join(out, "learning_curve.png"), history)
+            if writer is not None:
+                writer.add_scalar("eval/success_setting_1", result["success_rate"],
+                                  collector.env_steps)
+            tqdm.write(f"[{ALGORITHM}] {collector.env_steps} env steps: setting-1 success "
+                       f"{result['success_rate']:.3f} (mean length {result['mean_length']:.0f}), "
+                       f"LL sub-goal hits {history[-1]['ll_subgoal_hits']:.2f}, "
+                       f"epsilon {collector.epsilon():.2f}, {steps_per_s:.0f} env steps/s, "
+                       f"{updates_per_s:.0f} updates/s")
+    bar.close()
+    print(f"[{ALGORITHM}] wrote {len(history)} checkpoints to {out} (collector.json, "
+          f"learning_curve.png)")
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
