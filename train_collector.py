@@ -315,7 +315,7 @@ class Collector:
                                 next_features=((f,), np.float32), dones=((), np.float32))
         self.env_steps = self.hl_gradient_steps = self.ll_gradient_steps = 0
         self.episodes = self.successes = self.ll_ends = self.ll_hits = 0
-        self.wall_time_before = 0.0  # seconds of training before a --resume
+        self.wall_time_before = self.wall_time = 0.0  # seconds trained before a --resume, in all
         self.envs = [PointMazeEnv() for _ in range(args.num_envs)]
 
     # -- episodes -------------------------------------------------------------------------------
@@ -528,6 +528,36 @@ def plot_curve(path: str, history: list) -> None:
     os.replace(path + ".tmp.png", path)
 
 
+def save_checkpoint(collector: Collector, out: str, history: list, timing: dict) -> dict:
+    """checkpoint_STEPS.pt, its setting-1 success, collector.json, learning_curve.png and
+    train_state.pt; returns the new entry of collector.json."""
+    args = collector.args
+    path = os.path.join(out, f"checkpoint_{collector.env_steps:07d}.pt")
+    common.save_checkpoint(path, ALGORITHM, args, collector.policy_entry(),
+                           env_steps=collector.env_steps)
+    result = evaluate_setting1(collector.policy_entry(), args.eval_episodes,
+                               common.EVAL_SEED + 1000 * args.seed)
+    history.append({
+        "env_steps": collector.env_steps, "checkpoint": os.path.basename(path),
+        "success_setting_1": result["success_rate"], "mean_length": result["mean_length"],
+        "training_success": collector.successes / max(1, collector.episodes),
+        "ll_subgoal_hits": collector.ll_hits / max(1, collector.ll_ends),
+        "epsilon": collector.epsilon(), "alpha": float(collector.sac.log_alpha.exp()),
+        "hl_gradient_steps": collector.hl_gradient_steps,
+        "ll_gradient_steps": collector.ll_gradient_steps, **timing})
+    collector.episodes = collector.successes = collector.ll_ends = collector.ll_hits = 0
+    collector.wall_time = timing["wall_time_s"]
+    state_path = os.path.join(out, "train_state.pt")
+    torch.save(collector.state(), state_path + ".tmp")
+    os.replace(state_path + ".tmp", state_path)
+    tmp = os.path.join(out, "collector.json.tmp")
+    with open(tmp, "w") as f:
+        json.dump({"args": asdict(args), "checkpoints": history}, f, indent=2)
+    os.replace(tmp, os.path.join(out, "collector.json"))
+    plot_curve(os.path.join(out, "learning_curve.png"), history)
+    return history[-1]
+
+
 def eval_only(args: Args) -> None:
     if args.checkpoint is None:
         common.exit_with_error("--eval-only needs --checkpoint PATH")
@@ -625,41 +655,19 @@ def main(args: Args) -> None:
         if collector.env_steps >= next_checkpoint or collector.env_steps >= args.total_steps:
             next_checkpoint += args.checkpoint_every
             seconds = time.time() - start
-            steps_per_s = (collector.env_steps - steps_at_start) / seconds
-            updates_per_s = (collector.ll_gradient_steps + collector.hl_gradient_steps
-                             - updates_at_start) / seconds
-            path = os.path.join(out, f"checkpoint_{collector.env_steps:07d}.pt")
-            common.save_checkpoint(path, ALGORITHM, args, collector.policy_entry(),
-                                   env_steps=collector.env_steps)
-            result = evaluate_setting1(collector.policy_entry(), args.eval_episodes,
-                                       common.EVAL_SEED + 1000 * args.seed)
-            history.append({
-                "env_steps": collector.env_steps, "checkpoint": os.path.basename(path),
-                "success_setting_1": result["success_rate"], "mean_length": result["mean_length"],
-                "training_success": collector.successes / max(1, collector.episodes),
-                "ll_subgoal_hits": collector.ll_hits / max(1, collector.ll_ends),
-                "epsilon": collector.epsilon(), "alpha": float(collector.sac.log_alpha.exp()),
-                "hl_gradient_steps": collector.hl_gradient_steps,
-                "ll_gradient_steps": collector.ll_gradient_steps,
-                "env_steps_per_s": round(steps_per_s, 1), "updates_per_s": round(updates_per_s, 1),
+            point = save_checkpoint(collector, out, history, {
+                "env_steps_per_s": round((collector.env_steps - steps_at_start) / seconds, 1),
+                "updates_per_s": round((collector.ll_gradient_steps + collector.hl_gradient_steps
+                                        - updates_at_start) / seconds, 1),
                 "wall_time_s": round(collector.wall_time_before + seconds, 1)})
-            collector.episodes = collector.successes = collector.ll_ends = collector.ll_hits = 0
-            collector.wall_time = collector.wall_time_before + seconds
-            torch.save(collector.state(), state_path + ".tmp")
-            os.replace(state_path + ".tmp", state_path)
-            tmp = os.path.join(out, "collector.json.tmp")
-            with open(tmp, "w") as f:
-                json.dump({"args": asdict(args), "checkpoints": history}, f, indent=2)
-            os.replace(tmp, os.path.join(out, "collector.json"))
-            plot_curve(os.path.join(out, "learning_curve.png"), history)
             if writer is not None:
-                writer.add_scalar("eval/success_setting_1", result["success_rate"],
+                writer.add_scalar("eval/success_setting_1", point["success_setting_1"],
                                   collector.env_steps)
             tqdm.write(f"[{ALGORITHM}] {collector.env_steps} env steps: setting-1 success "
-                       f"{result['success_rate']:.3f} (mean length {result['mean_length']:.0f}), "
-                       f"LL sub-goal hits {history[-1]['ll_subgoal_hits']:.2f}, "
-                       f"epsilon {collector.epsilon():.2f}, {steps_per_s:.0f} env steps/s, "
-                       f"{updates_per_s:.0f} updates/s")
+                       f"{point['success_setting_1']:.3f} (mean length {point['mean_length']:.0f}"
+                       f"), LL sub-goal hits {point['ll_subgoal_hits']:.2f}, epsilon "
+                       f"{point['epsilon']:.2f}, {point['env_steps_per_s']:.0f} env steps/s, "
+                       f"{point['updates_per_s']:.0f} updates/s")
     bar.close()
     print(f"[{ALGORITHM}] wrote {len(history)} checkpoints to {out} (collector.json, "
           f"learning_curve.png)")
