@@ -22,7 +22,7 @@ with its success) and `learning_curve.png`; `train_state.pt` (networks, optimise
 counters, RNG) lets `--resume` continue a stopped run (episodes in flight restart).
 
     python train_collector.py                                    # runs/collector-s0
-    python train_collector.py --eval-only --checkpoint runs/collector-s0/checkpoint_2000000.pt
+    python train_collector.py --eval-only --checkpoint runs/collector-s0/checkpoint_1200000.pt
     python train_collector.py --select runs/collector-s0     # -> collectors/{optimal,mediocre}.pt
 """
 
@@ -50,7 +50,7 @@ ALGORITHM = "collector"
 
 @dataclass
 class Args:
-    total_steps: int = 2_000_000
+    total_steps: int = 1_200_000
     """environment steps of the whole run (all envs together)"""
     checkpoint_every: int = 50_000
     """save a checkpoint and evaluate it on setting 1 every this many env steps"""
@@ -80,7 +80,7 @@ class Args:
 
     hl_channels: int = common.VRN_CHANNELS
     """hidden channels of the HL VRN's 3x3 convolutions"""
-    hl_learning_rate: float = 3e-4
+    hl_learning_rate: float = 5e-4
     """Adam learning rate of the HL VRN"""
     hl_batch_size: int = 64
     """HL transitions per DQN gradient step"""
@@ -88,12 +88,12 @@ class Args:
     """HL replay capacity (real and relabelled transitions)"""
     hl_gamma: float = 0.99
     """discount per env step; an HL segment of L steps is discounted by gamma^L (Eq. 5)"""
-    hl_tau: float = 0.005
+    hl_tau: float = 0.02
     """Polyak rate of the HL target network, every HL gradient step"""
     hl_learning_starts: int = 50_000
     """env steps before the HL learns and stops acting uniformly at random (the LL pre-trains on
     these random sub-goals)"""
-    hl_update_every: int = 4
+    hl_update_every: int = 1
     """lockstep steps of the envs per HL gradient step"""
     her_k: int = 4
     """HER: relabelled copies of each HL transition ("future" goals)"""
@@ -101,7 +101,7 @@ class Args:
     """HL exploration rate when the HL starts learning"""
     epsilon_end: float = 0.02
     """final HL exploration rate"""
-    exploration_fraction: float = 0.5
+    exploration_fraction: float = 0.3
     """fraction of the steps after --hl-learning-starts over which epsilon decays linearly"""
 
     ll_hidden: int = 128
