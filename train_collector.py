@@ -474,10 +474,13 @@ class Collector:
     def policy_entry(self) -> dict:
         return common.hierarchical_entry(self.hl, self.sac.actor)
 
+    def modules(self) -> dict:
+        """Everything with a state_dict that train_state.pt keeps."""
+        return {"hl": self.hl, "hl_target": self.hl_target, "hl_optimizer": self.hl_optimizer,
+                **{f"sac_{k}": v for k, v in self.sac.modules().items()}}
+
     def state(self) -> dict:
-        modules = {"hl": self.hl, "hl_target": self.hl_target, "hl_optimizer": self.hl_optimizer,
-                   **{f"sac_{k}": v for k, v in self.sac.modules().items()}}
-        return {"modules": {k: v.state_dict() for k, v in modules.items()},
+        return {"modules": {k: v.state_dict() for k, v in self.modules().items()},
                 "log_alpha": self.sac.log_alpha.detach().cpu(),
                 "hl_replay": self.hl_replay.state(), "ll_replay": self.ll_replay.state(),
                 "counters": [self.env_steps, self.hl_gradient_steps, self.ll_gradient_steps,
@@ -485,9 +488,7 @@ class Collector:
                 "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state()}
 
     def load(self, state: dict) -> None:
-        modules = {"hl": self.hl, "hl_target": self.hl_target, "hl_optimizer": self.hl_optimizer,
-                   **{f"sac_{k}": v for k, v in self.sac.modules().items()}}
-        for k, v in modules.items():
+        for k, v in self.modules().items():
             v.load_state_dict(state["modules"][k])
         with torch.no_grad():
             self.sac.log_alpha.copy_(state["log_alpha"])
@@ -623,9 +624,7 @@ def main(args: Args) -> None:
         common.exit_with_error(f"--resume: no {state_path}")
     os.makedirs(out, exist_ok=True)
     common.seed_everything(args.seed)
-    device = torch.device("cuda" if args.cuda else "cpu")
-    if args.cuda and not torch.cuda.is_available():
-        common.exit_with_error("--cuda given but no CUDA device is available")
+    device = common.train_device(args)
     collector = Collector(args, device)
     history: list = []
     if args.resume:
