@@ -10,11 +10,10 @@ A Gaussian policy pi(a | s) is fitted by maximum likelihood to the dataset's act
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import ClassVar, Literal
 
 import numpy as np
 import torch
-import tyro
 from tqdm import trange
 
 import common
@@ -24,6 +23,7 @@ ALGORITHMS = {"mlp": "bc", "vrn": "bc_vrn"}
 
 @dataclass
 class Args(common.TrainArgs):
+    RANGES: ClassVar[dict] = {**common.TrainArgs.RANGES, "learning_rate": common.POSITIVE}
     arch: Literal["mlp", "vrn"] = "mlp"
     """mlp: the LL MLP architecture (BC); vrn: the VRN architecture (BC VRN)"""
     learning_rate: float = 3e-4
@@ -33,6 +33,7 @@ class Args(common.TrainArgs):
 def main(args: Args) -> None:
     if args.eval_only:
         return common.eval_only(args, set(ALGORITHMS.values()))
+    run = common.Run(ALGORITHMS[args.arch], args)
     common.seed_everything(args.seed)
     device = common.train_device(args)
     data = common.load_dataset_or_exit(args.dataset)
@@ -43,7 +44,6 @@ def main(args: Args) -> None:
 
     net = (common.GaussianMLP() if args.arch == "mlp" else common.BCVRN()).to(device)
     optimizer = torch.optim.Adam(net.parameters(), lr=args.learning_rate)
-    run = common.Run(ALGORITHMS[args.arch], args)
     rng = np.random.default_rng(args.seed)
 
     for iteration in trange(1, args.iterations + 1, desc=run.algorithm, mininterval=2):
@@ -64,4 +64,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(common.cli(Args))

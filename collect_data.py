@@ -13,6 +13,7 @@ controller), kept for tests and comparison.
     python collect_data.py --quality optimal           # -> optimal.npz
     python collect_data.py --quality mediocre          # -> mediocre.npz
     python collect_data.py --collector runs/collector-s0/checkpoint_0400000.pt --out x.npz
+    python collect_data.py --quality optimal --minari horible/optimal-v0   # also into Minari
 """
 
 from __future__ import annotations
@@ -22,10 +23,9 @@ import json
 import os
 import time
 from dataclasses import dataclass
-from typing import Literal
+from typing import ClassVar, Literal
 
 import numpy as np
-import tyro
 from tqdm import tqdm
 
 import common
@@ -37,6 +37,9 @@ COLLECTORS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "collector
 
 @dataclass
 class Args:
+    RANGES: ClassVar[dict] = {"rollouts_per_pair": common.AT_LEAST_1,
+                              "pairs_per_layout": common.Range(1, 25), "seed": common.NON_NEGATIVE,
+                              "batch": common.AT_LEAST_1, "eval_episodes": common.NON_NEGATIVE}
     quality: Literal["optimal", "mediocre"] = "optimal"
     """which committed collector (collectors/QUALITY.pt) collects; with --collector scripted:
     the scripted expert's HL follows the prior (optimal) or is random 42 % of the time (mediocre)"""
@@ -55,6 +58,9 @@ class Args:
     eval_episodes: int = 10
     """after collecting, evaluate the expert on this many episodes per layout in each setting
     (0: skip)"""
+    minari: str | None = None
+    """also write the dataset into the local Minari store ($MINARI_DATASETS_PATH) as this dataset
+    id, e.g. horible/optimal-v0 (pip install -e ".[minari]"; README: Minari)"""
 
 
 SPEED_CAP = 3.0  # the expert LL's desired speed is capped here (tiles/s)
@@ -198,10 +204,9 @@ def collect(args: Args) -> dict:
 
 def main(args: Args) -> None:
     out = args.out or f"{args.quality}.npz"
-    if not 1 <= args.pairs_per_layout <= 25 or args.rollouts_per_pair < 1:
-        common.exit_with_error("--pairs-per-layout must be in 1..25 and --rollouts-per-pair >= 1")
-    if not os.path.isdir(os.path.dirname(os.path.abspath(out))):
-        common.exit_with_error(f"--out {out}: no such directory")
+    common.check_writable(out, "--out")
+    if args.minari is not None:
+        common.check_minari_name(args.minari, "--minari")
     t0 = time.time()
     data = collect(args)
     meta = data["meta"]
@@ -215,6 +220,8 @@ def main(args: Args) -> None:
           f"agree with its HL actions on {meta['label_agreement']:.3f} of "
           f"{meta['hl_decisions']} HL decisions; {meta['differs_from_prior']:.3f} of them are not "
           "a best neighbour of the prior")
+    if args.minari is not None:
+        common.export_minari(args.minari, common.load_dataset(out), out)
     if args.eval_episodes > 0:
         policy = collecting_policy(meta["collector"], args.quality, args.seed + 1)
         results = common.evaluate_settings(policy, args.eval_episodes, seed=12345)
@@ -223,4 +230,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(common.cli(Args))

@@ -13,10 +13,13 @@ from __future__ import annotations
 
 import functools
 import json
+import math
 import os
 import sys
 import time
+import warnings
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -318,17 +321,99 @@ def evaluate_settings(policy: Policy, per_layout: int, seed: int) -> dict:
 
 
 # ----------------------------------------------------------------------------------------------
+# Command lines: one-line errors, numeric ranges, outputs that can be written
+# ----------------------------------------------------------------------------------------------
+
+
+def exit_with_error(message: str) -> None:
+    """End a CLI with a one-line error on stderr and exit status 2 (bad input), no traceback."""
+    print(f"error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+@dataclass(frozen=True)
+class Range:
+    """The valid values of a numeric argument: low <= value <= high (low < value when
+    `open_low`), None = unbounded; a float must also be finite."""
+
+    low: float | None = None
+    high: float | None = None
+    open_low: bool = False
+
+    def holds(self, value) -> bool:
+        above = self.low is None or (value > self.low if self.open_low else value >= self.low)
+        return math.isfinite(value) and above and (self.high is None or value <= self.high)
+
+    def __str__(self) -> str:
+        if self.high is None:
+            return f"{'>' if self.open_low else '>='} {self.low}"
+        if self.low is None:
+            return f"<= {self.high}"
+        return f"in {'(' if self.open_low else '['}{self.low}, {self.high}]"
+
+
+AT_LEAST_1, NON_NEGATIVE, POSITIVE = Range(1), Range(0), Range(0, open_low=True)
+UNIT, UNIT_OPEN_LOW = Range(0, 1), Range(0, 1, open_low=True)  # [0, 1], (0, 1]
+
+
+def check_ranges(args) -> None:
+    """Refuse the first argument outside its range in `type(args).RANGES` {field: Range}, when
+    the dataclass has one (a None value, an option left unset, passes)."""
+    for name, valid in getattr(type(args), "RANGES", {}).items():
+        value = getattr(args, name)
+        if value is not None and not valid.holds(value):
+            exit_with_error(f"--{name.replace('_', '-')} {value}: must be {valid}")
+
+
+def cli(args_type, argv: list | None = None):
+    """Parse the command line (`argv`, default sys.argv) into the dataclass `args_type` and
+    refuse out-of-range numbers (its RANGES) with one line and exit status 2."""
+    import tyro
+    args = tyro.cli(args_type, args=argv)
+    check_ranges(args)
+    return args
+
+
+def check_writable(path: str, flag: str, folder: bool = False) -> None:
+    """Refuse, before any work, an output that cannot be written: the file `path` (its directory
+    must exist), or with `folder` the folder `path` (created when missing, inside its nearest
+    existing ancestor). A file is created and removed there to make sure."""
+    import tempfile
+    if folder:
+        where = os.path.abspath(path)
+        while not os.path.exists(where):
+            where = os.path.dirname(where)
+        if not os.path.isdir(where):
+            exit_with_error(f"{flag} {path}: {where} is not a directory")
+    else:
+        where = os.path.dirname(os.path.abspath(path))
+        if os.path.isdir(path):
+            exit_with_error(f"{flag} {path}: is a directory")
+        if not os.path.isdir(where):
+            exit_with_error(f"{flag} {path}: no such directory {where}")
+    try:
+        with tempfile.TemporaryFile(dir=where):
+            pass
+    except OSError as error:
+        exit_with_error(f"{flag} {path}: cannot write in {where} ({error.strerror})")
+
+
+# ----------------------------------------------------------------------------------------------
 # Datasets (schema: README.md)
 # ----------------------------------------------------------------------------------------------
 
-# key: (dtype kind, trailing shape, length given by "N" transitions or "E" episodes)
+# key: (dtype: "float32" exactly, or any "bool" / "integer" dtype, trailing shape, length given by
+# "N" transitions or "E" episodes)
 DATASET_SCHEMA = {
-    "observations": ("f", (6,), "N"), "actions": ("f", (2,), "N"),
-    "next_observations": ("f", (6,), "N"), "rewards": ("f", (), "N"),
-    "terminals": ("b", (), "N"), "timeouts": ("b", (), "N"), "episode_ids": ("i", (), "N"),
-    "goals": ("i", (2,), "N"), "layouts": ("b", (GRID, GRID), "E"), "layout_ids": ("i", (), "E"),
-    "expert_options": ("i", (), "N"),
+    "observations": ("float32", (6,), "N"), "actions": ("float32", (2,), "N"),
+    "next_observations": ("float32", (6,), "N"), "rewards": ("float32", (), "N"),
+    "terminals": ("bool", (), "N"), "timeouts": ("bool", (), "N"),
+    "episode_ids": ("integer", (), "N"), "goals": ("integer", (2,), "N"),
+    "layouts": ("bool", (GRID, GRID), "E"), "layout_ids": ("integer", (), "E"),
+    "expert_options": ("integer", (), "N"),
 }
+DTYPE_KINDS = {"float32": "f", "bool": "b", "integer": "iu"}
+MINARI_PREFIX = "minari:"  # --dataset minari:NAME reads NAME from the local Minari store
 
 
 def dataset_meta(**fields) -> str:
@@ -350,29 +435,40 @@ def save_dataset(path: str, data: dict) -> None:
             os.remove(tmp)
 
 
+def _read_npz(path: str) -> dict:
+    """The arrays of an .npz dataset, unvalidated; a problem raises ValueError (without path)."""
+    if not os.path.isfile(path):
+        raise ValueError("no such file")
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            return {key: archive[key] for key in archive.files}
+    except Exception as error:  # np.load raises many kinds for a file that is not an npz
+        raise ValueError(f"not a readable .npz file ({type(error).__name__}: {error})") from None
+
+
 def load_dataset(path: str) -> dict:
-    """Load and validate a dataset; any problem raises one ValueError naming the file."""
+    """Load and validate a dataset: an .npz file, or `minari:NAME` from the local Minari store
+    (see read_minari); any problem raises one ValueError naming the file and the problem."""
     def fail(problem: str):
         raise ValueError(f"{path}: {problem}")
 
-    if not os.path.isfile(path):
-        fail("no such file")
     try:
-        with np.load(path, allow_pickle=False) as archive:
-            data = {key: archive[key] for key in archive.files}
-    except Exception as error:  # np.load raises many kinds for a file that is not an npz
-        raise ValueError(f"{path}: not a readable .npz file ({type(error).__name__}: {error})") from None
+        data = (read_minari(path[len(MINARI_PREFIX):]) if path.startswith(MINARI_PREFIX)
+                else _read_npz(path))
+    except ValueError as error:
+        fail(str(error))
     missing = [k for k in (*DATASET_SCHEMA, "meta") if k not in data]
     if missing:
         fail(f"missing keys {missing}")
     sizes = {"N": len(data["actions"]), "E": len(data["layout_ids"])}
-    for key, (kind, shape, length) in DATASET_SCHEMA.items():
+    for key, (dtype, shape, length) in DATASET_SCHEMA.items():
         array = data[key]
-        if array.dtype.kind != kind and not (kind == "i" and array.dtype.kind == "u"):
-            fail(f"'{key}' has dtype {array.dtype}, expected kind '{kind}'")
+        if (array.dtype != np.float32 if dtype == "float32"
+                else array.dtype.kind not in DTYPE_KINDS[dtype]):
+            fail(f"'{key}' has dtype {array.dtype}, expected {dtype}")
         if array.shape != (sizes[length], *shape):
             fail(f"'{key}' has shape {array.shape}, expected {(sizes[length], *shape)}")
-        if kind == "f" and not np.isfinite(array).all():
+        if dtype == "float32" and not np.isfinite(array).all():
             fail(f"'{key}' holds NaN or infinite values")
     try:
         data["meta"] = json.loads(str(data["meta"]))
@@ -397,6 +493,23 @@ def load_dataset(path: str) -> dict:
         fail("goals change within an episode")
     if not (0 <= data["expert_options"]).all() or not (data["expert_options"] < NUM_OPTIONS).all():
         fail(f"expert_options must lie in 0..{NUM_OPTIONS - 1}")
+    layout_ids = data["layout_ids"]
+    if not ((0 <= layout_ids) & (layout_ids < 2 * NUM_DATA_LAYOUTS)).all():
+        fail(f"layout_ids must lie in 0..{2 * NUM_DATA_LAYOUTS - 1} (the built-in layouts), "
+             f"found {layout_ids[(layout_ids < 0) | (layout_ids >= 2 * NUM_DATA_LAYOUTS)][0]}")
+    differs = np.flatnonzero((data["layouts"] != layouts()[layout_ids]).any(axis=(1, 2)))
+    if len(differs):
+        fail(f"layouts[{differs[0]}] is not the built-in layout {layout_ids[differs[0]]} that "
+             f"layout_ids[{differs[0]}] names")
+    goals = data["goals"]
+    off_grid = np.flatnonzero(((goals < 0) | (goals >= GRID)).any(axis=1))
+    if len(off_grid):
+        fail(f"goal {tuple(goals[off_grid[0]].tolist())} of episode {ids[off_grid[0]]} is off the "
+             f"{GRID} x {GRID} grid")
+    on_wall = np.flatnonzero(data["layouts"][ids, goals[:, 0], goals[:, 1]])
+    if len(on_wall):
+        fail(f"goal {tuple(goals[on_wall[0]].tolist())} of episode {ids[on_wall[0]]} is a wall "
+             "of its layout")
     return data
 
 
@@ -408,12 +521,6 @@ def load_dataset_or_exit(path: str) -> dict:
         exit_with_error(str(error))
 
 
-def exit_with_error(message: str) -> None:
-    """End a CLI with a one-line error on stderr and exit status 2 (bad input), no traceback."""
-    print(f"error: {message}", file=sys.stderr)
-    raise SystemExit(2)
-
-
 def episode_goals(data: dict) -> np.ndarray:
     """The goal tile of each episode (E, 2) of a loaded dataset."""
     first = np.flatnonzero(np.append(True, data["episode_ids"][1:] != data["episode_ids"][:-1]))
@@ -423,6 +530,145 @@ def episode_goals(data: dict) -> np.ndarray:
 def dataset_maps(data: dict) -> EpisodeMaps:
     """The padded wall and prior maps of every episode of a loaded dataset."""
     return EpisodeMaps.build(data["layouts"], episode_goals(data))
+
+
+# Datasets in Minari (pip install -e ".[minari]"; README: Minari). One Minari episode per dataset
+# episode, in order: observations Dict(state (T+1, 6) float32 = s_0..s_T, goal (T+1, 2) int64),
+# actions, rewards, terminations (= terminals), truncations (= timeouts) and
+# infos["expert_options"], T each; once per episode its reset options {"layout": the 25 x 25
+# layout, "start", "goal": tiles} and the episode metadata "layout_id"; the dataset's `meta` JSON
+# in the dataset metadata under MINARI_META.
+
+MINARI_META = "horible_meta"
+
+
+def _minari():
+    try:
+        import minari
+    except ImportError:
+        raise ValueError('minari is not installed (pip install -e ".[minari]")') from None
+    return minari
+
+
+def minari_store() -> str:
+    """The local Minari store: $MINARI_DATASETS_PATH, else ~/.minari/datasets (the folder that
+    minari's get_dataset_path uses, without creating it)."""
+    return os.environ.get("MINARI_DATASETS_PATH",
+                          os.path.join(os.path.expanduser("~"), ".minari", "datasets"))
+
+
+def check_minari_name(name: str, flag: str) -> None:
+    """Refuse, before any work, a Minari dataset id that is malformed or already in the store."""
+    try:
+        _minari()
+        from minari.dataset.minari_dataset import parse_dataset_id
+        parse_dataset_id(name)
+    except ValueError as error:
+        exit_with_error(f"{flag} {name}: {str(error).splitlines()[0]}")
+    except TypeError:  # an id without its version
+        exit_with_error(f"{flag} {name}: a Minari dataset id is [NAMESPACE/]NAME-vVERSION, "
+                        "e.g. horible/optimal-v0")
+    if os.path.exists(os.path.join(minari_store(), name)):
+        exit_with_error(f"{flag} {name}: already in the Minari store {minari_store()} "
+                        f"(remove it with `minari delete {name}`)")
+    check_writable(minari_store(), f"{flag} {name}: the Minari store", folder=True)
+
+
+def save_minari(name: str, data: dict):
+    """Write a loaded dataset (load_dataset) into the local Minari store as dataset `name`, with
+    the env spec of PointMazeNav-v0; returns the MinariDataset. Raises ValueError when the
+    dataset's next_observations are not exactly the following observations within episodes
+    (Minari keeps one chain of observations per episode)."""
+    minari = _minari()
+    import gymnasium
+    from minari.data_collector import EpisodeBuffer
+    ends = np.append(data["episode_ids"][1:] != data["episode_ids"][:-1], True)
+    if not np.array_equal(data["next_observations"][:-1][~ends[:-1]],
+                          data["observations"][1:][~ends[:-1]]):
+        raise ValueError("next_observations differ from the following observations within an "
+                         "episode: Minari keeps one chain of observations per episode")
+    bounds = np.append(0, np.flatnonzero(ends) + 1)
+    buffers = []
+    for episode, (first, end) in enumerate(zip(bounds[:-1], bounds[1:])):
+        states = np.concatenate([data["observations"][first:end],
+                                 data["next_observations"][end - 1:end]])
+        goal = data["goals"][first]
+        buffers.append(EpisodeBuffer(
+            id=episode,
+            options={"layout": data["layouts"][episode], "start": tiles_of(states[:1, :2])[0],
+                     "goal": goal},
+            observations={"state": states, "goal": np.repeat(goal[None], len(states), axis=0)},
+            actions=data["actions"][first:end], rewards=data["rewards"][first:end],
+            terminations=data["terminals"][first:end], truncations=data["timeouts"][first:end],
+            infos={"expert_options": data["expert_options"][first:end]}))
+    observation_space = gymnasium.spaces.Dict({
+        "state": gymnasium.spaces.Box(-np.inf, np.inf, shape=(6,), dtype=np.float32),
+        "goal": gymnasium.spaces.Box(0, GRID - 1, shape=(2,), dtype=np.int64)})
+    with warnings.catch_warnings():  # minari's advice to name an author, e-mail and code link
+        warnings.simplefilter("ignore", UserWarning)
+        dataset = minari.create_dataset_from_buffers(
+            name, buffers, env="PointMazeNav-v0", eval_env="PointMazeNav-v0",
+            observation_space=observation_space,
+            algorithm_name=f"HORIBLe-VRN collect_data.py ({data['meta'].get('collector')})",
+            description="HORIBLe-VRN demonstrations (README: Datasets, Minari); per episode the "
+                        "reset options hold its layout, start and goal tiles",
+            requirements=["horible-vrn"])
+    dataset.storage.update_episode_metadata([{"layout_id": int(i)} for i in data["layout_ids"]])
+    dataset.storage.update_metadata({MINARI_META: json.dumps(data["meta"])})
+    return dataset
+
+
+def export_minari(name: str, data: dict, source: str) -> None:
+    """save_minari for a CLI: a problem is one line and exit status 2; prints what it wrote."""
+    start = time.time()
+    try:
+        dataset = save_minari(name, data)
+    except ValueError as error:
+        exit_with_error(f"{source}: {error}")
+    print(f"wrote Minari dataset {name} to {os.path.join(minari_store(), name)}: "
+          f"{dataset.total_episodes} episodes, {dataset.total_steps} steps, "
+          f"{dataset.storage.metadata['dataset_size']} MB, {time.time() - start:.1f} s")
+
+
+def read_minari(name: str) -> dict:
+    """The arrays of Minari dataset `name` as save_minari wrote them, unvalidated (load_dataset
+    validates them like an npz); a problem raises ValueError."""
+    minari = _minari()
+    try:
+        dataset = minari.load_dataset(name)
+    except Exception as error:  # minari raises FileNotFoundError, ValueError, ... for a bad id
+        raise ValueError(f"no dataset {name!r} in the Minari store {minari_store()} "
+                         f"({type(error).__name__})") from None
+    storage = dataset.storage
+    if MINARI_META not in storage.metadata:
+        raise ValueError("not a HORIBLe-VRN dataset (export_minari.py writes them)")
+    indices = range(storage.total_episodes)
+    episodes = list(storage.get_episodes(indices))
+    metadata = list(storage.get_episode_metadata(indices))
+    if not episodes:
+        raise ValueError("no transitions")
+
+    def joined(part) -> np.ndarray:
+        return np.concatenate([part(episode) for episode in episodes])
+
+    try:
+        return {
+            "observations": joined(lambda ep: ep["observations"]["state"][:-1]),
+            "actions": joined(lambda ep: ep["actions"]),
+            "next_observations": joined(lambda ep: ep["observations"]["state"][1:]),
+            "rewards": joined(lambda ep: ep["rewards"]),
+            "terminals": joined(lambda ep: ep["terminations"]),
+            "timeouts": joined(lambda ep: ep["truncations"]),
+            "episode_ids": np.repeat(np.arange(len(episodes)),
+                                     [len(episode["actions"]) for episode in episodes]),
+            "goals": joined(lambda ep: ep["observations"]["goal"][:-1]),
+            "layouts": np.stack([m["options"]["layout"] for m in metadata]),
+            "layout_ids": np.array([m["layout_id"] for m in metadata]),
+            "expert_options": joined(lambda ep: ep["infos"]["expert_options"]),
+            "meta": storage.metadata[MINARI_META],
+        }
+    except (KeyError, TypeError) as error:
+        raise ValueError(f"an episode lacks {error} (not written by export_minari.py)") from None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -934,8 +1180,12 @@ EVAL_SEED = 10**6  # evaluation episodes are seeded apart from training: EVAL_SE
 
 @dataclass
 class TrainArgs:
+    RANGES: ClassVar[dict] = {"iterations": AT_LEAST_1, "batch_size": AT_LEAST_1,
+                              "seed": NON_NEGATIVE, "eval_every": AT_LEAST_1,
+                              "eval_episodes": AT_LEAST_1}
     dataset: str = "optimal.npz"
-    """the dataset to learn from (collect_data.py writes one)"""
+    """the dataset to learn from: an .npz (collect_data.py writes one), or minari:NAME from the
+    local Minari store (export_minari.py)"""
     iterations: int = 10000
     """gradient steps"""
     batch_size: int = 256
@@ -950,6 +1200,8 @@ class TrainArgs:
     """evaluation episodes per layout in each setting (12 layouts: 120 per setting)"""
     out: str | None = None
     """run folder for checkpoint.pt and results.json (default: runs/ALGORITHM-DATASET-sSEED)"""
+    overwrite: bool = False
+    """replace the finished run (checkpoint.pt, results.json) that --out may hold"""
     eval_only: bool = False
     """only evaluate --checkpoint in the three settings and print the success rates"""
     checkpoint: str | None = None
@@ -959,6 +1211,9 @@ class TrainArgs:
 @dataclass
 class BCQArgs(TrainArgs):
     """The HL offline RL of horible_stage2.py and hbcq.py; defaults of discrete BCQ (sfujim/BCQ)."""
+
+    RANGES: ClassVar[dict] = {**TrainArgs.RANGES, "learning_rate": POSITIVE, "gamma": UNIT,
+                              "tau": UNIT_OPEN_LOW, "threshold": UNIT}
 
     stage1: str | None = None
     """a horible_stage1.py checkpoint (stage1/stage1_init): its LL pi; stage 2 also uses its HL"""
@@ -1002,23 +1257,47 @@ def eval_only(args: TrainArgs, algorithms) -> None:
     print(json.dumps({"checkpoint": args.checkpoint, "success_rate": rates}))
 
 
+RUN_FILES = ("checkpoint.pt", "results.json")  # what a finished run folder holds
+
+
 class Run:
     """Bookkeeping of one training run: run folder, TensorBoard when installed, evaluations
-    (best and last success rate per setting), `checkpoint.pt` and `results.json`."""
+    (best and last success rate per setting), `checkpoint.pt` and `results.json`.
+
+    Made before any work (its wall time counts from then): it refuses a folder that cannot be
+    written, and one that holds a finished run unless --overwrite. The folder itself is made at
+    the first log, so that a run refused later (a bad dataset) leaves nothing behind."""
 
     def __init__(self, algorithm: str, args: TrainArgs):
         self.algorithm, self.args, self.start = algorithm, args, time.time()
-        stem = os.path.splitext(os.path.basename(args.dataset))[0]
+        stem = os.path.splitext(os.path.basename(args.dataset.removeprefix(MINARI_PREFIX)))[0]
         self.out = args.out or os.path.join("runs", f"{algorithm}-{stem}-s{args.seed}")
+        finished = [name for name in RUN_FILES if os.path.exists(os.path.join(self.out, name))]
+        if finished and not args.overwrite:
+            exit_with_error(f"{self.out} holds a finished run ({', '.join(finished)}): pass "
+                            "--overwrite to replace it, or another --out")
+        check_writable(self.out, "--out", folder=True)
+        self.opened, self.writer = False, None
+        self.curve: list = []
+
+    def _open(self) -> None:
+        """Make the run folder and its TensorBoard writer, once; the event files of a run that
+        --overwrite replaces go first, so that TensorBoard shows this run alone."""
+        if self.opened:
+            return
+        self.opened = True
         os.makedirs(self.out, exist_ok=True)
+        for name in os.listdir(self.out) if self.args.overwrite else ():
+            if name.startswith("events.out.tfevents."):
+                os.remove(os.path.join(self.out, name))
         try:
             from torch.utils.tensorboard import SummaryWriter
             self.writer = SummaryWriter(self.out)
         except ImportError:
-            self.writer = None
-        self.curve: list = []
+            pass
 
     def log(self, iteration: int, scalars: dict) -> None:
+        self._open()
         if self.writer is not None:
             for tag, value in scalars.items():
                 self.writer.add_scalar(tag, value, iteration)

@@ -418,4 +418,6 @@ def render_topdown(layout: np.ndarray, goal, states: np.ndarray, tile_pixels: in
 
 
 if "PointMazeNav-v0" not in gym.registry:
-    gym.register(id="PointMazeNav-v0", entry_point=PointMazeEnv, max_episode_steps=T_MAX)
+    # a string entry point, so that the spec serialises (Minari stores it with each dataset)
+    gym.register(id="PointMazeNav-v0", entry_point="env_pointmaze:PointMazeEnv",
+                 max_episode_steps=T_MAX)

@@ -13,11 +13,11 @@ horible_stage1.py), for which the paper runs 2500 iterations instead of the defa
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import torch
 import torch.nn.functional as F
-import tyro
 from tqdm import trange
 
 import common
@@ -27,6 +27,7 @@ ALGORITHM = "hhim"
 
 @dataclass
 class Args(common.TrainArgs):
+    RANGES: ClassVar[dict] = {**common.TrainArgs.RANGES, "learning_rate": common.POSITIVE}
     iterations: int = 10000
     """gradient steps (the paper: 10000 for the HHIM row, 2500 as the init of stage 1)"""
     batch_size: int = 256
@@ -38,6 +39,7 @@ class Args(common.TrainArgs):
 def main(args: Args) -> None:
     if args.eval_only:
         return common.eval_only(args, {ALGORITHM})
+    run = common.Run(ALGORITHM, args)
     common.seed_everything(args.seed)
     device = common.train_device(args)
     segments = common.hl_dataset(common.load_dataset_or_exit(args.dataset))
@@ -45,7 +47,6 @@ def main(args: Args) -> None:
 
     hl, ll = common.VRN().to(device), common.GaussianMLP().to(device)
     optimizer = torch.optim.Adam([*hl.parameters(), *ll.parameters()], lr=args.learning_rate)
-    run = common.Run(ALGORITHM, args)
     rng = np.random.default_rng(args.seed)
 
     for iteration in trange(1, args.iterations + 1, desc=run.algorithm, mininterval=2):
@@ -72,4 +73,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(common.cli(Args))

@@ -16,10 +16,10 @@ the best permutation of the options.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import torch
-import tyro
 from tqdm import tqdm, trange
 
 import common
@@ -29,6 +29,9 @@ ALGORITHMS = {False: "stage1", True: "stage1_init"}  # keyed by whether --init i
 
 @dataclass
 class Args(common.TrainArgs):
+    RANGES: ClassVar[dict] = {**common.TrainArgs.RANGES, "learning_rate_hl": common.POSITIVE,
+                              "learning_rate_ll": common.POSITIVE, "k_hl": common.AT_LEAST_1,
+                              "k_ll": common.AT_LEAST_1, "accuracy_segments": common.AT_LEAST_1}
     init: str | None = None
     """an hhim.py checkpoint whose HL and LL weights initialise Theta (default: random init)"""
     batch_size: int = 256
@@ -58,6 +61,7 @@ def option_recovery(hl: common.VRN, ll: common.GaussianMLP, segments: common.HLD
 def main(args: Args) -> None:
     if args.eval_only:
         return common.eval_only(args, set(ALGORITHMS.values()))
+    run = common.Run(ALGORITHMS[args.init is not None], args)
     common.seed_everything(args.seed)
     device = common.train_device(args)
     torch.set_flush_denormal(True)  # posteriors of ~1e-40 (denormals) slow the LL backward 2x
@@ -73,7 +77,6 @@ def main(args: Args) -> None:
 
     optimizer_hl = torch.optim.Adam(hl.parameters(), lr=args.learning_rate_hl)
     optimizer_ll = torch.optim.Adam(ll.parameters(), lr=args.learning_rate_ll)
-    run = common.Run(ALGORITHMS[args.init is not None], args)
     rng = np.random.default_rng(args.seed)
 
     for iteration in trange(1, args.iterations + 1, desc=run.algorithm, mininterval=2):
@@ -111,4 +114,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(common.cli(Args))

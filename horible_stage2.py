@@ -20,7 +20,6 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 import torch.nn.functional as F
-import tyro
 from tqdm import trange
 
 import common
@@ -36,6 +35,7 @@ class Args(common.BCQArgs):
 def main(args: Args) -> None:
     if args.eval_only:
         return common.eval_only(args, {ALGORITHM})
+    run = common.Run(ALGORITHM, args)
     entry = common.stage1_entry_or_exit(args.stage1)
     common.seed_everything(args.seed)
     device = common.train_device(args)
@@ -48,7 +48,6 @@ def main(args: Args) -> None:
         omega, ll, segments, np.arange(len(segments)), desc="posteriors p(o | D)"), device=device)
 
     optimizer = torch.optim.Adam(q.parameters(), lr=args.learning_rate)
-    run = common.Run(ALGORITHM, args)
     rng = np.random.default_rng(args.seed)
 
     for iteration in trange(1, args.iterations + 1, desc=run.algorithm, mininterval=2):
@@ -73,4 +72,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(common.cli(Args))

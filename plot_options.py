@@ -13,11 +13,11 @@ One colour per option (Fig. 3: blue, red, green, orange).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import mujoco
 import numpy as np
 import torch
-import tyro
 from matplotlib.figure import Figure
 
 import common
@@ -31,6 +31,7 @@ GOAL = (1, 1)  # far from the straight lines through the centre; only the unused
 
 @dataclass
 class Args:
+    RANGES: ClassVar[dict] = {"steps": common.AT_LEAST_1}
     checkpoint: str
     """a checkpoint of any hierarchical script (hhim, stage 1, stage 2, hbcq)"""
     out: str = "options.png"
@@ -89,6 +90,7 @@ def plot(paths: np.ndarray, title: str, out: str) -> None:
 
 
 def main(args: Args) -> None:
+    common.check_writable(args.out, "--out")
     checkpoint = common.load_checkpoint_or_exit(args.checkpoint)
     if checkpoint["policy"]["kind"] != "hierarchical":
         common.exit_with_error(f"{args.checkpoint}: a '{checkpoint['algorithm']}' checkpoint has "
@@ -105,4 +107,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(common.cli(Args))

@@ -3,7 +3,8 @@
 Each (algorithm, dataset, seed) run is an independent job with its own folder under
 RESULTS/runs/; a job is done when its results.json exists, so an interrupted run resumes where it
 stopped, and a failed job is reported without stopping the others (only the jobs that need it are
-skipped). Jobs run in local processes (`--workers`), or on a Dask cluster (`--dask ADDRESS`,
+skipped); a job that is not done starts with --overwrite, replacing what a failed attempt left.
+Jobs run in local processes (`--workers`), or on a Dask cluster (`--dask ADDRESS`,
 `pip install -e ".[cluster]"`; the results folder must then be on a filesystem the workers share).
 
     python reproduce.py --preset quick            # all rows, 1 seed, short runs (~20 min, 2 cores)
@@ -20,10 +21,11 @@ import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import ClassVar, Literal
 
 import numpy as np
-import tyro
+
+import common
 
 ROOT = os.path.dirname(os.path.abspath(__file__))
 DATASETS = ("optimal", "mediocre")
@@ -49,6 +51,7 @@ PRESETS = {
 
 @dataclass
 class Args:
+    RANGES: ClassVar[dict] = {"seeds": common.AT_LEAST_1, "workers": common.AT_LEAST_1}
     preset: Literal["quick", "paper", "smoke"] = "paper"
     """quick: 1 seed, short runs, 5 evaluation episodes per layout; paper: 10 seeds, the paper's
     iteration counts (10000; 2500 for the HHIM initialisation of stage 1); smoke: 4 iterations
@@ -96,7 +99,8 @@ def build_jobs(args: Args) -> list[Job]:
                 n = iterations[kind]
                 command += ["--dataset", path, "--seed", str(seed), "--iterations", str(n),
                             "--eval-every", str(max(1, n // eval_divisor)),
-                            "--eval-episodes", str(eval_episodes), "--out", out, *shlex.split(args.extra)]
+                            "--eval-episodes", str(eval_episodes), "--out", out, "--overwrite",
+                            *shlex.split(args.extra)]
                 jobs.append(Job(f"{name}-{dataset}-s{seed}", command,
                                 os.path.join(out, "results.json"),
                                 [f"data-{dataset}"] + ([f"{needs}-{dataset}-s{seed}"] if needs else [])))
@@ -278,8 +282,13 @@ def plot(table, paper, results_dir) -> None:
 
 def main(args: Args) -> None:
     start = time.time()
+    common.check_writable(args.results, "--results", folder=True)
+    if args.table_only and not aggregate(os.path.join(args.results, "runs")):
+        common.exit_with_error(f"--table-only: no finished runs (RUN/results.json) in "
+                               f"{os.path.join(args.results, 'runs')} to tabulate")
     os.makedirs(args.results, exist_ok=True)
     if not args.table_only:
+        common.check_writable(args.data_dir, "--data-dir", folder=True)
         jobs = build_jobs(args)
         if args.dask:
             from dask.distributed import Client, LocalCluster
@@ -299,4 +308,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(common.cli(Args))

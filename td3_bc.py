@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
-import tyro
 from tqdm import trange
 
 import common
@@ -26,6 +26,11 @@ import common
 
 @dataclass
 class Args(common.TrainArgs):
+    RANGES: ClassVar[dict] = {**common.TrainArgs.RANGES, "learning_rate": common.POSITIVE,
+                              "gamma": common.UNIT, "tau": common.UNIT_OPEN_LOW,
+                              "policy_noise": common.NON_NEGATIVE,
+                              "noise_clip": common.NON_NEGATIVE, "policy_delay": common.AT_LEAST_1,
+                              "alpha": common.NON_NEGATIVE}
     learning_rate: float = 3e-4
     """Adam learning rate of actor and critics"""
     gamma: float = 0.99
@@ -94,12 +99,14 @@ class TD3BC:
             self.actor_optimizer.step()
             common.polyak_update(self.critic_target, self.critic, args.tau)
             common.polyak_update(self.actor_target, self.actor, args.tau)
-        return {"losses/critic": critic_loss, "losses/actor": self.actor_loss, "values/q": q1.mean()}
+        return {"losses/critic": critic_loss, "losses/actor": self.actor_loss,
+                "charts/q_mean": q1.mean()}
 
 
 def main(args: Args) -> None:
     if args.eval_only:
         return common.eval_only(args, {"td3_bc"})
+    run = common.Run("td3_bc", args)
     common.seed_everything(args.seed)
     device = common.train_device(args)
     data = common.load_dataset_or_exit(args.dataset)
@@ -112,7 +119,6 @@ def main(args: Args) -> None:
         "rewards": data["rewards"], "not_dones": 1.0 - data["terminals"].astype(np.float32)}.items()}
     agent = TD3BC(args, torch.as_tensor(features.mean(axis=0), device=device),
                   torch.as_tensor(features.std(axis=0) + 1e-3, device=device))
-    run = common.Run("td3_bc", args)
     rng = np.random.default_rng(args.seed)
 
     for iteration in trange(1, args.iterations + 1, desc=run.algorithm, mininterval=2):
@@ -127,4 +133,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(common.cli(Args))

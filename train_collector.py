@@ -8,11 +8,16 @@ sub-goal task. The HL decides exactly at Algorithm 1's segment starts (episode s
 H steps), from the same z^I (`common.vrn_input`), and the LL sees the same features
 (`common.ll_features`) as the offline learners, so its data fits their generative model.
 
-LL sub-task, as the LL sees it: the sub-episode ends when the agent leaves the tile where the HL
-action began; reward +1 if it entered the sub-goal tile, else 0 (gamma 0.95, so sooner is
-better). Running out of the H steps does not end it (the critic bootstraps). A -1 for entering
-another tile was tried first: early on most tile changes are wrong, and SAC learned to stand
-still (mean speed 0.01 tiles/s after 100k steps).
+LL sub-task, as the LL sees it (`ll_outcomes`): the sub-episode ends when the agent leaves the
+tile where the HL action began; entering the sub-goal tile earns exp(-(|v| / 8)^2) (|v| in
+tiles/s at that step: an arrival the next sub-goal can still turn from), every other step 0
+(gamma 0.95, so sooner is better). Running out of the H steps does not end it (the critic
+bootstraps). A -1 for entering another tile was tried first: early on most tile changes are
+wrong, and SAC learned to stand still (mean speed 0.01 tiles/s after 100k steps).
+Schedule: for the first 300k env steps the HL acts uniformly at random and does not learn, and SAC
+pre-trains the LL on these random sub-goals; then the LL is fixed and the HL learns over it
+(epsilon 1 -> 0.02 over 210k steps). A fixed LL keeps the HL's MDP stationary, and an LL trained
+jointly with the HL did worse than one pre-trained on random sub-goals (README: the collector).
 HL transition of a segment: r^Z and gamma^Z of Eq. (5) from the env's reward (-1 per step, 0 on
 the step that reaches the goal), done only on reaching the goal.
 
@@ -33,12 +38,12 @@ import json
 import os
 import time
 from dataclasses import asdict, dataclass
+from typing import ClassVar
 
 import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
-import tyro
 from tqdm import tqdm
 
 import collect_data
@@ -50,6 +55,19 @@ ALGORITHM = "collector"
 
 @dataclass
 class Args:
+    RANGES: ClassVar[dict] = {
+        **{name: common.AT_LEAST_1 for name in (
+            "total_steps", "checkpoint_every", "num_envs", "eval_episodes", "hl_channels",
+            "hl_batch_size", "hl_buffer_size", "hl_update_every", "ll_hidden", "ll_batch_size",
+            "ll_buffer_size")},
+        **{name: common.NON_NEGATIVE for name in (
+            "seed", "hl_learning_starts", "her_k", "ll_learning_starts", "ll_updates",
+            "ll_learning_ends", "ll_arrival_speed", "exploration_steps")},
+        **{name: common.POSITIVE for name in ("hl_learning_rate", "ll_policy_lr", "ll_q_lr")},
+        **{name: common.UNIT for name in ("mediocre_success", "hl_gamma", "epsilon_start",
+                                          "epsilon_end", "ll_gamma")},
+        "hl_tau": common.UNIT_OPEN_LOW, "ll_tau": common.UNIT_OPEN_LOW,
+        "target_entropy": common.Range()}
     total_steps: int = 1_200_000
     """environment steps of the whole run (all envs together)"""
     checkpoint_every: int = 50_000
@@ -90,7 +108,7 @@ class Args:
     """discount per env step; an HL segment of L steps is discounted by gamma^L (Eq. 5)"""
     hl_tau: float = 0.02
     """Polyak rate of the HL target network, every HL gradient step"""
-    hl_learning_starts: int = 50_000
+    hl_learning_starts: int = 300_000
     """env steps before the HL learns and stops acting uniformly at random (the LL pre-trains on
     these random sub-goals)"""
     hl_update_every: int = 1
@@ -101,8 +119,9 @@ class Args:
     """HL exploration rate when the HL starts learning"""
     epsilon_end: float = 0.02
     """final HL exploration rate"""
-    exploration_fraction: float = 0.3
-    """fraction of the steps after --hl-learning-starts over which epsilon decays linearly"""
+    exploration_steps: int = 210_000
+    """env steps after --hl-learning-starts over which epsilon decays linearly (absolute, so that a
+    run extended with a larger --total-steps and --resume is the longer run)"""
 
     ll_hidden: int = 128
     """width of the two hidden layers of the SAC actor (the LL policy) and critics"""
@@ -116,12 +135,17 @@ class Args:
     """LL replay capacity"""
     ll_gamma: float = 0.95
     """discount of the LL sub-task"""
+    ll_arrival_speed: float = 8.0
+    """the LL's reward for entering its sub-goal tile is exp(-(speed / this)^2), speed in tiles/s:
+    an arrival that the next sub-goal can still turn from; 0 = a plain +1"""
     ll_tau: float = 0.005
     """Polyak rate of the SAC target critics"""
     ll_learning_starts: int = 5_000
     """env steps of uniformly random LL actions before SAC learns"""
     ll_updates: int = 1
     """SAC gradient steps per lockstep step of the envs"""
+    ll_learning_ends: int = 300_000
+    """env steps after which the LL stops learning and the HL trains over a fixed LL (0 = never)"""
     target_entropy: float = -2.0
     """SAC's entropy target (the action has 2 dimensions)"""
 
@@ -230,6 +254,21 @@ class Replay:
 # ----------------------------------------------------------------------------------------------
 # LL: SAC
 # ----------------------------------------------------------------------------------------------
+
+
+def ll_outcomes(next_states: np.ndarray, segment_tiles: np.ndarray, subgoals: np.ndarray,
+                arrival_speed: float):
+    """The LL sub-task as the LL sees it: (reward, sub-episode end, hit) of each transition.
+
+    The sub-episode ends when the agent leaves the tile where the HL action began; it is a hit
+    when the new tile is the sub-goal, rewarded exp(-(|v| / arrival_speed)^2) (|v| in tiles/s at
+    the step that enters it; 1 with arrival_speed 0), and every other step earns 0."""
+    tiles = common.tiles_of(next_states[:, :2])
+    left = (tiles != segment_tiles).any(axis=1)
+    hit = (tiles == subgoals).all(axis=1)
+    speed = np.linalg.norm(next_states[:, 3:5], axis=1)
+    arrival = np.exp(-(speed / arrival_speed) ** 2) if arrival_speed > 0 else np.ones_like(speed)
+    return (hit * arrival).astype(np.float32), left, hit
 
 
 class SoftQ(nn.Module):
@@ -349,8 +388,7 @@ class Collector:
         a = self.args
         if self.env_steps < a.hl_learning_starts:
             return 1.0
-        decay = max(1, int(a.exploration_fraction * (a.total_steps - a.hl_learning_starts)))
-        progress = min(1.0, (self.env_steps - a.hl_learning_starts) / decay)
+        progress = min(1.0, (self.env_steps - a.hl_learning_starts) / max(1, a.exploration_steps))
         return a.epsilon_start + progress * (a.epsilon_end - a.epsilon_start)
 
     def choose_options(self, rows: np.ndarray) -> np.ndarray:
@@ -413,10 +451,8 @@ class Collector:
         self.segment_steps += 1
         self.env_steps += len(self.envs)
 
-        next_tiles = common.tiles_of(next_states[:, :2])
-        left = (next_tiles != self.segment_tiles).any(axis=1)  # the LL sub-episode ends
-        hit = (next_tiles == subgoals).all(axis=1)
-        ll_rewards = hit.astype(np.float32)
+        ll_rewards, left, hit = ll_outcomes(next_states, self.segment_tiles, subgoals,
+                                            self.args.ll_arrival_speed)
         self.ll_ends += int(left.sum())
         self.ll_hits += int(hit.sum())
         self.ll_replay.add(
@@ -459,7 +495,8 @@ class Collector:
 
     def update(self) -> dict:
         logs = {}
-        if self.env_steps >= self.args.ll_learning_starts:
+        if self.env_steps >= self.args.ll_learning_starts and (
+                self.args.ll_learning_ends == 0 or self.env_steps < self.args.ll_learning_ends):
             for _ in range(self.args.ll_updates):
                 logs = self.sac.update(self.tensors(self.ll_replay.sample(
                     self.rng, self.args.ll_batch_size)))
@@ -611,10 +648,6 @@ def main(args: Args) -> None:
         return eval_only(args)
     if args.select:
         return select(args)
-    for name in ("total_steps", "checkpoint_every", "num_envs", "eval_episodes",
-                 "hl_batch_size", "ll_batch_size", "hl_buffer_size", "ll_buffer_size"):
-        if getattr(args, name) <= 0:
-            common.exit_with_error(f"--{name.replace('_', '-')} must be positive")
     out = args.out or os.path.join("runs", f"{ALGORITHM}-s{args.seed}")
     state_path = os.path.join(out, "train_state.pt")
     if os.path.exists(state_path) and not args.resume:
@@ -622,6 +655,7 @@ def main(args: Args) -> None:
                                "another --out")
     if args.resume and not os.path.exists(state_path):
         common.exit_with_error(f"--resume: no {state_path}")
+    common.check_writable(out, "--out", folder=True)
     os.makedirs(out, exist_ok=True)
     common.seed_everything(args.seed)
     device = common.train_device(args)
@@ -673,4 +707,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(common.cli(Args))

@@ -35,6 +35,7 @@ import platform
 import sys
 import time
 from dataclasses import dataclass
+from typing import ClassVar
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
@@ -43,7 +44,6 @@ import gymnasium as gym  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-import tyro  # noqa: E402
 
 import collect_data  # noqa: E402
 import common  # noqa: E402
@@ -52,6 +52,11 @@ import env_pointmaze  # noqa: E402
 
 @dataclass
 class Args:
+    RANGES: ClassVar[dict] = {"seconds": common.POSITIVE, "rounds": common.AT_LEAST_1,
+                              "train_steps": common.AT_LEAST_1,
+                              "collector_steps": common.AT_LEAST_1,
+                              "torch_threads": common.NON_NEGATIVE,
+                              "batch_size": common.AT_LEAST_1, "seed": common.NON_NEGATIVE}
     seconds: float = 0.4
     """wall time of each throughput measurement (a, b) in each round"""
     rounds: int = 8
@@ -299,6 +304,8 @@ def bench_collector(args: Args) -> dict:
 
 
 def main(args: Args) -> dict:
+    if args.out:
+        common.check_writable(args.out, "--out")
     figures: dict = {"python": platform.python_version(), "mujoco": mujoco.__version__,
                      "torch": torch.__version__, "cpus": os.cpu_count()}
     t0 = time.perf_counter()
@@ -373,4 +380,4 @@ def main(args: Args) -> dict:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(common.cli(Args))

@@ -9,9 +9,10 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 
-def run_script(*args, timeout=300):
-    """Run a top-level script of the project as a subprocess; returns the CompletedProcess."""
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+def run_script(*args, timeout=300, env=None):
+    """Run a top-level script of the project as a subprocess (`env`: extra environment
+    variables); returns the CompletedProcess."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1", **(env or {})}
     return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True,
                           timeout=timeout, env=env)
 

@@ -48,6 +48,20 @@ def test_her_relabel_future_goals_on_a_hand_made_episode():
     assert all(len(a) == 0 for a in empty)
 
 
+def test_ll_outcomes_on_hand_made_transitions():
+    """Segment tile (3, 3), sub-goal (4, 3) (east). Four next states: still inside; entered the
+    sub-goal at 2 tiles/s; entered it at rest; left into the wrong tile (3, 4)."""
+    next_states = np.array([[3.5, 3.5, 0, 0.5, 0, 0], [4.1, 3.5, 0, 2.0, 0, 0],
+                            [4.1, 3.5, 0, 0, 0, 0], [3.5, 4.2, 0, 0, 3.0, 0]])
+    segment_tiles = np.tile([3, 3], (4, 1))
+    subgoals = segment_tiles + common.DIRECTIONS[1]
+    rewards, ends, hits = tc.ll_outcomes(next_states, segment_tiles, subgoals, 4.0)
+    np.testing.assert_allclose(rewards, [0, np.exp(-0.25), 1, 0], rtol=1e-6)
+    assert ends.tolist() == [False, True, True, True] and hits.tolist() == [False, True, True, False]
+    plain, _, _ = tc.ll_outcomes(next_states, segment_tiles, subgoals, 0.0)
+    assert plain.tolist() == [0, 1, 1, 0]
+
+
 def test_double_dqn_target_matches_brute_force(rng):
     b = 32
     q_online, q_target = (torch.as_tensor(rng.normal(size=(b, 4)), dtype=torch.float32)

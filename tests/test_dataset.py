@@ -239,3 +239,60 @@ def test_save_dataset_is_atomic_over_an_existing_target(tmp_path, monkeypatch, e
     assert os.listdir(tmp_path) == ["data.npz"]
     assert path.read_bytes() == before
     _assert_same(common.load_dataset(str(path)), _two_episodes())
+
+
+def _episode_goal(data, episode, goal):
+    """`data` with every goal of `episode` set to the tile `goal` (goals stay constant per
+    episode, so only the goal check can object)."""
+    return _set(data, "goals", data["episode_ids"] == episode, goal)
+
+
+# what load_dataset refuses in a collected dataset: case -> (make the bad data, the problem named)
+COLLECTED_CASES = {
+    "float64 observations": (
+        lambda d: _replace(d, "observations", d["observations"].astype(np.float64)),
+        r"'observations' has dtype float64, expected float32"),
+    "float64 actions": (lambda d: _replace(d, "actions", d["actions"].astype(np.float64)),
+                        r"'actions' has dtype float64, expected float32"),
+    "float16 next_observations": (
+        lambda d: _replace(d, "next_observations", d["next_observations"].astype(np.float16)),
+        r"'next_observations' has dtype float16, expected float32"),
+    "layout id 24": (lambda d: _set(d, "layout_ids", 5, 24),
+                     r"layout_ids must lie in 0\.\.23 \(the built-in layouts\), found 24"),
+    "layout id -1": (lambda d: _set(d, "layout_ids", 0, -1), r"layout_ids must lie in 0\.\.23.*-1"),
+    "layout of another id": (
+        lambda d: _set(d, "layouts", 7, common.layouts()[(d["layout_ids"][7] + 1) % 24]),
+        r"layouts\[7\] is not the built-in layout \d+ that layout_ids\[7\] names"),
+    "one tile of a layout changed": (lambda d: _set(d, "layouts", (3, 0, 0), False),
+                                     r"layouts\[3\] is not the built-in layout"),
+    "goal off the grid": (lambda d: _episode_goal(d, 4, (25, 3)),
+                          r"goal \(25, 3\) of episode 4 is off the 25 x 25 grid"),
+    "negative goal": (lambda d: _episode_goal(d, 0, (-1, 3)),
+                      r"goal \(-1, 3\) of episode 0 is off"),
+    "goal on a wall": (lambda d: _episode_goal(d, 2, (0, 0)),
+                       r"goal \(0, 0\) of episode 2 is a wall of its layout"),
+}
+
+
+@pytest.fixture(scope="module")
+def collected(tiny_dataset):
+    data = common.load_dataset(tiny_dataset)
+    return dict(data, meta=json.dumps(data["meta"]))
+
+
+@pytest.mark.parametrize("case", list(COLLECTED_CASES))
+def test_bad_variant_of_a_collected_dataset_is_refused(collected, tmp_path, case):
+    make, pattern = COLLECTED_CASES[case]
+    path = tmp_path / "bad.npz"
+    np.savez(path, **make(collected))
+    message = _load_error(path)
+    assert re.search(pattern, message), message
+
+
+def test_collected_dataset_has_the_exact_dtypes(tiny_dataset):
+    """What collect_data.py writes passes the float32 rule, and goals are free tiles."""
+    data = common.load_dataset(tiny_dataset)
+    for key in ("observations", "actions", "next_observations", "rewards"):
+        assert data[key].dtype == np.float32, key
+    goals = data["goals"]
+    assert not data["layouts"][data["episode_ids"], goals[:, 0], goals[:, 1]].any()

@@ -1,0 +1,33 @@
+"""Write a dataset into the local Minari store (README: Minari).
+
+Then `minari.load_dataset(NAME)` opens it (`recover_environment()` gives PointMazeNav-v0, each
+episode's reset options hold its layout, start and goal tiles), and every training script reads
+it with `--dataset minari:NAME`, getting exactly the arrays of the .npz. The store is
+$MINARI_DATASETS_PATH, else ~/.minari/datasets.
+
+    python export_minari.py --dataset optimal.npz --name horible/optimal-v0
+    python bc.py --dataset minari:horible/optimal-v0
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import common
+
+
+@dataclass
+class Args:
+    dataset: str = "optimal.npz"
+    """the .npz dataset to export (collect_data.py writes one)"""
+    name: str = "horible/optimal-v0"
+    """the Minari dataset id to write: [NAMESPACE/]NAME[-vVERSION]; it must not exist yet"""
+
+
+def main(args: Args) -> None:
+    common.check_minari_name(args.name, "--name")
+    common.export_minari(args.name, common.load_dataset_or_exit(args.dataset), args.dataset)
+
+
+if __name__ == "__main__":
+    main(common.cli(Args))

@@ -1,0 +1,40 @@
+"""TensorBoard: a training run's event file holds exactly the tags that the README lists, and a
+run that --overwrite replaces leaves no stale event file behind."""
+
+import glob
+import json
+import os
+import re
+
+import pytest
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from conftest import ROOT, run_script
+
+
+def readme_tags(row: str) -> set:
+    """The backquoted tags of one row of the README's TensorBoard table."""
+    section = open(os.path.join(ROOT, "README.md")).read().split("## TensorBoard\n")[1]
+    line = next(line for line in section.splitlines() if line.startswith(f"| {row} |"))
+    return set(re.findall(r"`([a-z_0-9]+/[a-z_0-9]+)`", line))
+
+
+@pytest.mark.parametrize("script", ["bc.py", "td3_bc.py"])
+def test_event_file_holds_the_tags_the_readme_lists(tiny_dataset, tmp_path, script):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "results.json").write_text("{}")  # a finished run that --overwrite replaces
+    (out / "events.out.tfevents.0.stale").write_bytes(b"an old run's curves")
+    result = run_script(script, "--dataset", tiny_dataset, "--iterations", "100",
+                        "--eval-every", "100", "--eval-episodes", "1", "--batch-size", "8",
+                        "--out", str(out), "--overwrite")
+    assert result.returncode == 0, result.stderr
+    assert json.load(open(out / "results.json"))["curve"][-1]["iteration"] == 100
+    events = glob.glob(str(out / "events.out.tfevents.*"))
+    assert len(events) == 1 and not events[0].endswith(".stale"), events
+    accumulator = EventAccumulator(events[0])
+    accumulator.Reload()
+    tags = set(accumulator.Tags()["scalars"])
+    assert tags == readme_tags(f"`{script}`") | readme_tags("every training script")
+    for tag in tags:
+        assert [event.step for event in accumulator.Scalars(tag)] == [100], tag
