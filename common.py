@@ -1257,6 +1257,15 @@ def eval_only(args: TrainArgs, algorithms) -> None:
     print(json.dumps({"checkpoint": args.checkpoint, "success_rate": rates}))
 
 
+def tensorboard_writer(folder: str):
+    """A TensorBoard SummaryWriter logging into `folder`, or None when tensorboard is missing."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        return None
+    return SummaryWriter(folder)
+
+
 RUN_FILES = ("checkpoint.pt", "results.json")  # what a finished run folder holds
 
 
@@ -1290,11 +1299,7 @@ class Run:
         for name in os.listdir(self.out) if self.args.overwrite else ():
             if name.startswith("events.out.tfevents."):
                 os.remove(os.path.join(self.out, name))
-        try:
-            from torch.utils.tensorboard import SummaryWriter
-            self.writer = SummaryWriter(self.out)
-        except ImportError:
-            pass
+        self.writer = tensorboard_writer(self.out)
 
     def log(self, iteration: int, scalars: dict) -> None:
         self._open()

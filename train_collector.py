@@ -666,11 +666,7 @@ def main(args: Args) -> None:
         with open(os.path.join(out, "collector.json")) as f:
             history = json.load(f)["checkpoints"]
         print(f"resuming {out} at {collector.env_steps} env steps")
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-        writer = SummaryWriter(out)
-    except ImportError:
-        writer = None
+    writer = common.tensorboard_writer(out)
     collector.start_episodes()
     start, steps_at_start = time.time(), collector.env_steps
     updates_at_start = collector.ll_gradient_steps + collector.hl_gradient_steps
