@@ -1,25 +1,28 @@
 """The data collector of Sect. 5.2: a hierarchical policy (Sect. 3.2) trained online on setting 1.
 
-HL: the VRN (non-residual form, `common.VRN(residual=False)`) trained by double DQN [34] with HER
-[1] ("future" goals: tiles the episode reached later, the prior recomputed for each), acting by
-epsilon-greedy argmax while training and by argmax when evaluated. LL: the MLP
+HL: the VRN (non-residual form, `common.VRN(residual=False)`) trained by double DQN [34] (squared
+TD error) with HER [1] ("future" goals: tiles the episode reached later, the prior recomputed for
+each), acting by epsilon-greedy argmax while training and by argmax when evaluated. LL: the MLP
 `common.SquashedGaussianMLP` trained by SAC [17] (twin critics, automatic entropy tuning) on the
 sub-goal task. The HL decides exactly at Algorithm 1's segment starts (episode start, tile change,
 H steps), from the same z^I (`common.vrn_input`), and the LL sees the same features
 (`common.ll_features`) as the offline learners, so its data fits their generative model.
 
 LL sub-task, as the LL sees it (`ll_outcomes`): the sub-episode ends when the agent leaves the
-tile where the HL action began; entering the sub-goal tile earns exp(-(|v| / 8)^2) (|v| in
-tiles/s at that step: an arrival the next sub-goal can still turn from), every other step 0
-(gamma 0.95, so sooner is better). Running out of the H steps does not end it (the critic
-bootstraps). A -1 for entering another tile was tried first: early on most tile changes are
-wrong, and SAC learned to stand still (mean speed 0.01 tiles/s after 100k steps).
+tile where the HL action began; every step earns the distance (tiles) it closed towards the
+sub-goal tile's centre, and entering the sub-goal tile adds exp(-(|v| / 8)^2) (|v| in tiles/s at
+that step: an arrival the next sub-goal can still turn from); gamma 0.95. Running out of the H
+steps does not end it (the critic bootstraps). A -1 for entering another tile was tried first:
+early on most tile changes are wrong, and SAC learned to stand still (mean speed 0.01 tiles/s
+after 100k steps). Without the progress term the LL, once its sub-goal was out of reach, kept
+accelerating the wrong way (README: the collector).
 Schedule: for the first 300k env steps the HL acts uniformly at random and does not learn, and SAC
 pre-trains the LL on these random sub-goals; then the LL is fixed and the HL learns over it
 (epsilon 1 -> 0.02 over 210k steps). A fixed LL keeps the HL's MDP stationary, and an LL trained
 jointly with the HL did worse than one pre-trained on random sub-goals (README: the collector).
-HL transition of a segment: r^Z and gamma^Z of Eq. (5) from the env's reward (-1 per step, 0 on
-the step that reaches the goal), done only on reaching the goal.
+HL transitions: r^Z and gamma^Z of Eq. (5) from the env's reward (-1 per step, 0 on the step that
+reaches the goal) over up to --hl-n-step consecutive segments (n-step targets: 1 segment plateaued
+lower, README), done only on reaching the goal.
 
 Every --checkpoint-every env steps it saves `checkpoint_STEPS.pt` (loads with
 `common.load_policy`), evaluates it on setting 1 and rewrites `collector.json` (every checkpoint
@@ -38,7 +41,7 @@ import json
 import os
 import time
 from dataclasses import asdict, dataclass
-from typing import ClassVar
+from typing import ClassVar, Literal
 
 import numpy as np
 import torch
@@ -58,11 +61,11 @@ class Args:
     RANGES: ClassVar[dict] = {
         **{name: common.AT_LEAST_1 for name in (
             "total_steps", "checkpoint_every", "num_envs", "eval_episodes", "hl_channels",
-            "hl_batch_size", "hl_buffer_size", "hl_update_every", "ll_hidden", "ll_batch_size",
-            "ll_buffer_size")},
+            "hl_batch_size", "hl_buffer_size", "hl_update_every", "hl_n_step", "ll_hidden",
+            "ll_batch_size", "ll_buffer_size")},
         **{name: common.NON_NEGATIVE for name in (
             "seed", "hl_learning_starts", "her_k", "ll_learning_starts", "ll_updates",
-            "ll_learning_ends", "ll_arrival_speed", "exploration_steps")},
+            "ll_learning_ends", "ll_arrival_speed", "ll_progress_weight", "exploration_steps")},
         **{name: common.POSITIVE for name in ("hl_learning_rate", "ll_policy_lr", "ll_q_lr")},
         **{name: common.UNIT for name in ("mediocre_success", "hl_gamma", "epsilon_start",
                                           "epsilon_end", "ll_gamma")},
@@ -85,7 +88,8 @@ class Args:
     eval_episodes: int = 10
     """evaluation episodes per layout of setting 1 at each checkpoint (12 layouts)"""
     eval_only: bool = False
-    """only evaluate --checkpoint on setting 1, with its own HL and with the prior-following HL"""
+    """only evaluate --checkpoint on setting 1, with its own HL, the prior-following HL and the
+    velocity tie-break HL"""
     checkpoint: str | None = None
     """the checkpoint that --eval-only evaluates"""
     select: str | None = None
@@ -111,8 +115,14 @@ class Args:
     hl_learning_starts: int = 300_000
     """env steps before the HL learns and stops acting uniformly at random (the LL pre-trains on
     these random sub-goals)"""
+    hl_loss: Literal["mse", "huber"] = "mse"
+    """the TD loss of the HL: squared error (the Bellman regression) or Huber (DQN's clipped
+    gradient)"""
     hl_update_every: int = 1
     """lockstep steps of the envs per HL gradient step"""
+    hl_n_step: int = 5
+    """HL segments per DQN transition (n-step targets; fewer where the goal or the episode's end
+    comes first)"""
     her_k: int = 4
     """HER: relabelled copies of each HL transition ("future" goals)"""
     epsilon_start: float = 1.0
@@ -138,6 +148,9 @@ class Args:
     ll_arrival_speed: float = 8.0
     """the LL's reward for entering its sub-goal tile is exp(-(speed / this)^2), speed in tiles/s:
     an arrival that the next sub-goal can still turn from; 0 = a plain +1"""
+    ll_progress_weight: float = 1.0
+    """every LL step also earns this times the distance (tiles) it closed towards the sub-goal
+    tile's centre (0 = the sparse arrival reward alone)"""
     ll_tau: float = 0.005
     """Polyak rate of the SAC target critics"""
     ll_learning_starts: int = 5_000
@@ -203,17 +216,29 @@ def segment_returns(lengths: np.ndarray, dones: np.ndarray, gamma: float) -> np.
 def her_relabel(start_tiles: np.ndarray, end_tiles: np.ndarray, k: int, rng: np.random.Generator):
     """HER, "future" strategy, on one episode's HL segments: k goals per segment i drawn from the
     end tiles of segments i..last. A goal equal to segment i's start tile is dropped (under it the
-    episode had already ended). Returns (segment index, goal tile, done) of the relabelled copies;
-    done where the segment ends in its goal."""
+    episode had already ended). Returns (segment index, goal tile) of the relabelled copies."""
     n = len(start_tiles)
     if n == 0 or k == 0:
-        return np.zeros(0, np.int64), np.zeros((0, 2), np.int64), np.zeros(0, bool)
+        return np.zeros(0, np.int64), np.zeros((0, 2), np.int64)
     segment = np.repeat(np.arange(n), k)
     future = segment + (rng.random(len(segment)) * (n - segment)).astype(np.int64)
     goals = end_tiles[future]
     keep = (goals != start_tiles[segment]).any(axis=1)
-    segment, goals = segment[keep], goals[keep]
-    return segment, goals, (end_tiles[segment] == goals).all(axis=1)
+    return segment[keep], goals[keep]
+
+
+def n_step_windows(first: np.ndarray, goals: np.ndarray, end_tiles: np.ndarray,
+                   lengths: np.ndarray, n: int):
+    """n-step HL transitions: the one starting at segment first[r] towards goals[r] spans up to n
+    segments, to the first that ends in the goal (done) or to the episode's last. Returns the
+    window's last segment, its total length in steps, and done."""
+    last, done = first.copy(), (end_tiles[first] == goals).all(axis=1)
+    for _ in range(n - 1):
+        extend = ~done & (last + 1 < len(end_tiles))
+        last[extend] += 1
+        done[extend] = (end_tiles[last[extend]] == goals[extend]).all(axis=1)
+    total = np.cumsum(np.concatenate([[0], lengths]))
+    return last, total[last + 1] - total[first], done
 
 
 def double_dqn_target(q_next_online: torch.Tensor, q_next_target: torch.Tensor,
@@ -256,19 +281,23 @@ class Replay:
 # ----------------------------------------------------------------------------------------------
 
 
-def ll_outcomes(next_states: np.ndarray, segment_tiles: np.ndarray, subgoals: np.ndarray,
-                arrival_speed: float):
+def ll_outcomes(states: np.ndarray, next_states: np.ndarray, segment_tiles: np.ndarray,
+                subgoals: np.ndarray, arrival_speed: float, progress_weight: float):
     """The LL sub-task as the LL sees it: (reward, sub-episode end, hit) of each transition.
 
     The sub-episode ends when the agent leaves the tile where the HL action began; it is a hit
     when the new tile is the sub-goal, rewarded exp(-(|v| / arrival_speed)^2) (|v| in tiles/s at
-    the step that enters it; 1 with arrival_speed 0), and every other step earns 0."""
+    the step that enters it; 1 with arrival_speed 0). Every step also earns progress_weight times
+    the distance (tiles) it closed towards the sub-goal tile's centre."""
     tiles = common.tiles_of(next_states[:, :2])
     left = (tiles != segment_tiles).any(axis=1)
     hit = (tiles == subgoals).all(axis=1)
     speed = np.linalg.norm(next_states[:, 3:5], axis=1)
     arrival = np.exp(-(speed / arrival_speed) ** 2) if arrival_speed > 0 else np.ones_like(speed)
-    return (hit * arrival).astype(np.float32), left, hit
+    centres = subgoals + 0.5
+    progress = (np.linalg.norm(centres - states[:, :2], axis=1)
+                - np.linalg.norm(centres - next_states[:, :2], axis=1))
+    return (hit * arrival + progress_weight * progress).astype(np.float32), left, hit
 
 
 class SoftQ(nn.Module):
@@ -408,19 +437,21 @@ class Collector:
                                  int(self.segment_steps[k]), end_state.copy(), done))
 
     def store_episode(self, k: int) -> None:
-        """The episode's HL transitions, real and HER-relabelled, into the HL replay."""
-        starts, options, lengths, ends, dones = (np.array(v) for v in zip(*self.segments[k]))
+        """The episode's HL transitions, real and HER-relabelled, n-step, into the HL replay."""
+        starts, options, lengths, ends, _ = (np.array(v) for v in zip(*self.segments[k]))
         lid = int(self.layout_ids[k])
         start_tiles, end_tiles = common.tiles_of(starts[:, :2]), common.tiles_of(ends[:, :2])
-        index, goals, her_dones = her_relabel(start_tiles, end_tiles, self.args.her_k, self.rng)
-        rows = np.concatenate([np.arange(len(starts)), index])
-        dones = np.concatenate([dones, her_dones])
+        index, her_goals = her_relabel(start_tiles, end_tiles, self.args.her_k, self.rng)
+        first = np.concatenate([np.arange(len(starts)), index])
+        goals = np.concatenate([np.tile(self.goal_maps.goals[self.map_rows[k]], (len(starts), 1)),
+                                her_goals.reshape(-1, 2)])
+        last, steps, dones = n_step_windows(first, goals, end_tiles, lengths, self.args.hl_n_step)
         maps = np.concatenate([np.full(len(starts), self.map_rows[k]),
-                               [self.goal_maps.of(lid, g) for g in goals]]).astype(np.int64)
+                               [self.goal_maps.of(lid, g) for g in her_goals]]).astype(np.int64)
         self.hl_replay.add(
-            start_states=starts[rows], end_states=ends[rows], maps=maps, options=options[rows],
-            rewards=segment_returns(lengths[rows], dones, self.args.hl_gamma),
-            discounts=(self.args.hl_gamma ** lengths[rows]).astype(np.float32),
+            start_states=starts[first], end_states=ends[last], maps=maps, options=options[first],
+            rewards=segment_returns(steps, dones, self.args.hl_gamma),
+            discounts=(self.args.hl_gamma ** steps).astype(np.float32),
             dones=dones.astype(np.float32))
 
     def step(self) -> None:
@@ -451,8 +482,8 @@ class Collector:
         self.segment_steps += 1
         self.env_steps += len(self.envs)
 
-        ll_rewards, left, hit = ll_outcomes(next_states, self.segment_tiles, subgoals,
-                                            self.args.ll_arrival_speed)
+        ll_rewards, left, hit = ll_outcomes(self.states, next_states, self.segment_tiles, subgoals,
+                                            self.args.ll_arrival_speed, self.args.ll_progress_weight)
         self.ll_ends += int(left.sum())
         self.ll_hits += int(hit.sum())
         self.ll_replay.add(
@@ -485,7 +516,7 @@ class Collector:
             target = double_dqn_target(self.hl.scores(z_next), self.hl_target.scores(z_next),
                                        b["rewards"], b["discounts"], b["dones"])
         q = self.hl.scores(z).gather(1, b["options"][:, None])[:, 0]
-        loss = F.smooth_l1_loss(q, target)
+        loss = (F.mse_loss if self.args.hl_loss == "mse" else F.smooth_l1_loss)(q, target)
         self.hl_optimizer.zero_grad()
         loss.backward()
         self.hl_optimizer.step()
@@ -538,14 +569,26 @@ class Collector:
         torch.set_rng_state(state["torch_rng"])
 
 
+def velocity_tie_break_hl(z_input: np.ndarray) -> np.ndarray:
+    """A state-aware reference HL: of the neighbours tied for the best prior value, the one least
+    aligned with the agent's velocity (z^I channels 3, 4), so that a tile staircase is flown as a
+    near-straight diagonal."""
+    centre = common.CROP // 2
+    neighbours = np.stack([z_input[:, 1, centre + di, centre + dj]
+                           for di, dj in common.DIRECTIONS], axis=1)
+    alignment = z_input[:, 3:5, centre, centre] @ common.DIRECTIONS.T
+    tied = neighbours >= neighbours.max(axis=1, keepdims=True)
+    return np.where(tied, -alignment, -np.inf).argmax(axis=1)
+
+
 def evaluate_setting1(policy_entry: dict, episodes_per_layout: int, seed: int,
                       hl: str = "own") -> dict:
-    """Success on setting 1 with the checkpoint's HL ("own") or the prior-following HL ("prior")
-    over the checkpoint's LL; deterministic actions."""
+    """Success on setting 1 over the checkpoint's LL with its own HL ("own"), the prior-following
+    HL ("prior") or `velocity_tie_break_hl` ("tie-break"); deterministic actions."""
     policy = common.policy_from_entry(policy_entry)
-    if hl == "prior":
-        policy = common.HierarchicalPolicy(collect_data.PriorFollowingHL(0.0, seed),
-                                           policy.low_level)
+    if hl != "own":
+        choose = collect_data.PriorFollowingHL(0.0, seed) if hl == "prior" else velocity_tie_break_hl
+        policy = common.HierarchicalPolicy(choose, policy.low_level)
     return common.evaluate(policy, common.evaluation_episodes(1, episodes_per_layout, seed), seed)
 
 
@@ -603,12 +646,12 @@ def eval_only(args: Args) -> None:
     if entry["kind"] != "hierarchical":
         common.exit_with_error(f"{args.checkpoint}: not a hierarchical checkpoint")
     seed = common.EVAL_SEED + 1000 * args.seed
-    own = evaluate_setting1(entry, args.eval_episodes, seed)
-    prior = evaluate_setting1(entry, args.eval_episodes, seed, hl="prior")
-    n = 12 * args.eval_episodes
-    print(f"setting 1, {n} episodes, same LL: its own HL {own['success_rate']:.3f} "
-          f"(mean length {own['mean_length']:.0f}); prior-following HL {prior['success_rate']:.3f} "
-          f"(mean length {prior['mean_length']:.0f})")
+    rates = {hl: evaluate_setting1(entry, args.eval_episodes, seed, hl)
+             for hl in ("own", "prior", "tie-break")}
+    print(f"setting 1, {12 * args.eval_episodes} episodes, same LL: " + "; ".join(
+        f"{name} {rates[hl]['success_rate']:.3f} (mean length {rates[hl]['mean_length']:.0f})"
+        for hl, name in (("own", "its own HL"), ("prior", "prior-following HL"),
+                         ("tie-break", "velocity tie-break HL"))))
 
 
 def select(args: Args) -> None:

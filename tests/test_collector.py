@@ -1,9 +1,11 @@
-"""train_collector.py: the HL return of a segment, HER against a hand-made episode, the double DQN
-target against a brute-force computation, SAC's squashed density, and a tiny run end to end
-(checkpoints that load, collect and resume)."""
+"""train_collector.py: the HL return of a segment, HER and the n-step windows against hand-made
+episodes and a brute-force walk, the LL reward, the velocity tie-break HL, the double DQN target
+against a brute-force computation, SAC's squashed density, and a tiny run end to end (checkpoints
+that load, collect, evaluate and resume)."""
 
 import json
 import os
+import re
 
 import numpy as np
 import pytest
@@ -27,16 +29,18 @@ def test_segment_returns_match_the_sum_of_discounted_step_rewards():
 
 
 def test_her_relabel_future_goals_on_a_hand_made_episode():
-    """Tiles (1,1) -> (1,2) -> (2,2) -> (1,2) -> (1,3): the agent comes back to (1,2)."""
+    """Tiles (1,1) -> (1,2) -> (2,2) -> (1,2) -> (1,3): the agent comes back to (1,2). One-segment
+    windows are done where the segment ends in the goal; two-segment windows stop there."""
     start_tiles = np.array([[1, 1], [1, 2], [2, 2], [1, 2]])
     end_tiles = np.array([[1, 2], [2, 2], [1, 2], [1, 3]])
-    segment, goals, dones = tc.her_relabel(start_tiles, end_tiles, 200, np.random.default_rng(0))
-    assert len(segment) == len(goals) == len(dones)
+    lengths = np.array([3, 2, 4, 5])
+    segment, goals = tc.her_relabel(start_tiles, end_tiles, 200, np.random.default_rng(0))
+    assert len(segment) == len(goals)
+    _, _, dones = tc.n_step_windows(segment, goals, end_tiles, lengths, 1)
     relabelled = {}
     for i, goal, done in zip(segment, goals, dones):
         assert any((end_tiles[j] == goal).all() for j in range(i, 4))  # a future end tile
         assert not (start_tiles[i] == goal).all()  # never the tile it starts in
-        assert done == (end_tiles[i] == goal).all()
         relabelled.setdefault(int(i), set()).add((tuple(goal), bool(done)))
     assert relabelled == {
         0: {((1, 2), True), ((2, 2), False), ((1, 3), False)},
@@ -44,22 +48,63 @@ def test_her_relabel_future_goals_on_a_hand_made_episode():
         2: {((1, 2), True), ((1, 3), False)},
         3: {((1, 3), True)},
     }
+    last, steps, dones = tc.n_step_windows(np.array([0, 0, 1, 3]), np.array([[2, 2], [1, 3],
+                                           [1, 3], [1, 3]]), end_tiles, lengths, 2)
+    assert last.tolist() == [1, 1, 2, 3] and steps.tolist() == [5, 5, 6, 5]
+    assert dones.tolist() == [True, False, False, True]
     empty = tc.her_relabel(start_tiles[:0], end_tiles[:0], 4, np.random.default_rng(0))
     assert all(len(a) == 0 for a in empty)
 
 
 def test_ll_outcomes_on_hand_made_transitions():
-    """Segment tile (3, 3), sub-goal (4, 3) (east). Four next states: still inside; entered the
-    sub-goal at 2 tiles/s; entered it at rest; left into the wrong tile (3, 4)."""
+    """Segment tile (3, 3), sub-goal (4, 3) (east; centre (4.5, 3.5)), every step from (3.3, 3.5),
+    1.2 tiles from that centre. Four next states: still inside, 1.0 away; entered the sub-goal at
+    2 tiles/s, 0.4 away; entered it at rest; left into the wrong tile (3, 4), sqrt(1.49) away."""
+    states = np.tile([3.3, 3.5, 0, 0, 0, 0], (4, 1))
     next_states = np.array([[3.5, 3.5, 0, 0.5, 0, 0], [4.1, 3.5, 0, 2.0, 0, 0],
                             [4.1, 3.5, 0, 0, 0, 0], [3.5, 4.2, 0, 0, 3.0, 0]])
     segment_tiles = np.tile([3, 3], (4, 1))
     subgoals = segment_tiles + common.DIRECTIONS[1]
-    rewards, ends, hits = tc.ll_outcomes(next_states, segment_tiles, subgoals, 4.0)
+    rewards, ends, hits = tc.ll_outcomes(states, next_states, segment_tiles, subgoals, 4.0, 0.0)
     np.testing.assert_allclose(rewards, [0, np.exp(-0.25), 1, 0], rtol=1e-6)
     assert ends.tolist() == [False, True, True, True] and hits.tolist() == [False, True, True, False]
-    plain, _, _ = tc.ll_outcomes(next_states, segment_tiles, subgoals, 0.0)
+    plain, _, _ = tc.ll_outcomes(states, next_states, segment_tiles, subgoals, 0.0, 0.0)
     assert plain.tolist() == [0, 1, 1, 0]
+    shaped, _, _ = tc.ll_outcomes(states, next_states, segment_tiles, subgoals, 0.0, 0.5)
+    np.testing.assert_allclose(shaped, [0.1, 1.4, 1.4, 0.5 * (1.2 - np.sqrt(1.49))], atol=1e-6)
+
+
+def test_n_step_windows_match_a_brute_force_walk(rng):
+    """Random episodes: each window walks up to n segments and stops at the first ending in its
+    goal (done) or at the episode's last segment; its length is the sum of its segments'."""
+    for _ in range(100):
+        n_segments, n = int(rng.integers(1, 8)), int(rng.integers(1, 5))
+        end_tiles = rng.integers(0, 3, size=(n_segments, 2))
+        lengths = rng.integers(1, common.H + 1, size=n_segments)
+        first = rng.integers(0, n_segments, size=10)
+        goals = rng.integers(0, 3, size=(10, 2))
+        last, steps, done = tc.n_step_windows(first, goals, end_tiles, lengths, n)
+        for r in range(10):
+            for j in range(first[r], min(first[r] + n, n_segments)):
+                if (end_tiles[j] == goals[r]).all():
+                    break
+            hit = bool((end_tiles[j] == goals[r]).all())
+            assert (last[r], done[r], steps[r]) == (j, hit, lengths[first[r]:j + 1].sum())
+
+
+def test_velocity_tie_break_hl_on_hand_made_crops():
+    """North and east tie for the best prior value: moving east it takes north (the staircase),
+    moving north it takes east; a unique best neighbour is taken whatever the velocity."""
+    c = common.CROP // 2
+    z = np.zeros((3, 6, common.CROP, common.CROP), dtype=np.float32)
+    z[:, 1] = -20.0
+    z[:, 1, c, c] = -10.0
+    for k in range(3):
+        for option in (0, 1) if k < 2 else (2,):
+            di, dj = common.DIRECTIONS[option]
+            z[k, 1, c + di, c + dj] = -9.0
+    z[0, 3], z[1, 4], z[2, 3] = 2.0, 2.0, 2.0  # xdot east; ydot north; xdot east
+    assert tc.velocity_tie_break_hl(z).tolist() == [0, 1, 2]
 
 
 def test_double_dqn_target_matches_brute_force(rng):
@@ -164,6 +209,18 @@ def test_select_copies_the_last_and_the_nearest_to_mediocre(tiny_run, tmp_path):
     for quality in ("optimal", "mediocre"):
         assert isinstance(common.load_policy(str(tmp_path / f"{quality}.pt")),
                           common.HierarchicalPolicy)
+
+
+def test_eval_only_prints_the_three_hl_figures(tiny_run):
+    out, _ = tiny_run
+    result = run_script("train_collector.py", "--eval-only", "--checkpoint",
+                        str(out / "checkpoint_0001200.pt"), "--eval-episodes", "1")
+    assert result.returncode == 0, result.stderr
+    figures = re.findall(r"(its own HL|prior-following HL|velocity tie-break HL) ([0-9.]+)",
+                         result.stdout)
+    assert [name for name, _ in figures] == ["its own HL", "prior-following HL",
+                                             "velocity tie-break HL"]
+    assert all(0 <= float(rate) <= 1 for _, rate in figures)
 
 
 def test_tiny_run_resumes_and_refuses_to_overwrite(tiny_run, tmp_path):
