@@ -107,11 +107,7 @@ class PriorFollowingHL:
         self.rng = np.random.default_rng(seed)
 
     def __call__(self, z_input: np.ndarray) -> np.ndarray:
-        centre = common.CROP // 2
-        prior = z_input[:, 1]
-        neighbours = np.stack([prior[:, centre + di, centre + dj] for di, dj in common.DIRECTIONS],
-                              axis=1)
-        options = neighbours.argmax(axis=1)
+        options = common.readout(z_input[:, 1]).argmax(axis=1)
         noisy = self.rng.random(len(options)) < self.random_prob
         options[noisy] = self.rng.integers(common.NUM_OPTIONS, size=int(noisy.sum()))
         return options

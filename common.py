@@ -796,8 +796,9 @@ class VRN(Network):
         return readout(self(z))
 
 
-def readout(value_map: torch.Tensor) -> torch.Tensor:
-    """(B, 7, 7) value maps -> (B, 4) values of the centre's N, E, S, W neighbours."""
+def readout(value_map):
+    """(B, 7, 7) value maps, tensors or arrays -> (B, 4) values of the centre's N, E, S, W
+    neighbours."""
     rows, cols = zip(*READOUT)
     return value_map[:, list(rows), list(cols)]
 

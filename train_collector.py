@@ -432,13 +432,13 @@ class Collector:
             options[greedy] = q.argmax(dim=1).cpu().numpy()
         return options
 
-    def close_segment(self, k: int, end_state: np.ndarray, done: bool) -> None:
+    def close_segment(self, k: int, end_state: np.ndarray) -> None:
         self.segments[k].append((self.segment_states[k].copy(), int(self.options[k]),
-                                 int(self.segment_steps[k]), end_state.copy(), done))
+                                 int(self.segment_steps[k]), end_state.copy()))
 
     def store_episode(self, k: int) -> None:
         """The episode's HL transitions, real and HER-relabelled, n-step, into the HL replay."""
-        starts, options, lengths, ends, _ = (np.array(v) for v in zip(*self.segments[k]))
+        starts, options, lengths, ends = (np.array(v) for v in zip(*self.segments[k]))
         lid = int(self.layout_ids[k])
         start_tiles, end_tiles = common.tiles_of(starts[:, :2]), common.tiles_of(ends[:, :2])
         index, her_goals = her_relabel(start_tiles, end_tiles, self.args.her_k, self.rng)
@@ -459,7 +459,7 @@ class Collector:
         tiles = common.tiles_of(self.states[:, :2])
         new = (tiles != self.segment_tiles).any(axis=1) | (self.segment_steps >= common.H)
         for k in np.flatnonzero(new & (self.episode_steps > 0)):  # the previous segment ends here
-            self.close_segment(k, self.states[k], False)
+            self.close_segment(k, self.states[k])
         if new.any():
             rows = np.flatnonzero(new)
             self.options[rows] = self.choose_options(rows)
@@ -493,7 +493,7 @@ class Collector:
             dones=left.astype(np.float32))
         self.states = next_states
         for k in np.flatnonzero(terminated | (self.episode_steps >= common.T_MAX)):
-            self.close_segment(k, next_states[k], bool(terminated[k]))
+            self.close_segment(k, next_states[k])
             self.store_episode(k)
             self.episodes += 1
             self.successes += int(terminated[k])
@@ -573,10 +573,8 @@ def velocity_tie_break_hl(z_input: np.ndarray) -> np.ndarray:
     """A state-aware reference HL: of the neighbours tied for the best prior value, the one least
     aligned with the agent's velocity (z^I channels 3, 4), so that a tile staircase is flown as a
     near-straight diagonal."""
-    centre = common.CROP // 2
-    neighbours = np.stack([z_input[:, 1, centre + di, centre + dj]
-                           for di, dj in common.DIRECTIONS], axis=1)
-    alignment = z_input[:, 3:5, centre, centre] @ common.DIRECTIONS.T
+    neighbours = common.readout(z_input[:, 1])
+    alignment = z_input[:, 3:5, common.CENTRE, common.CENTRE] @ common.DIRECTIONS.T
     tied = neighbours >= neighbours.max(axis=1, keepdims=True)
     return np.where(tied, -alignment, -np.inf).argmax(axis=1)
 
