@@ -680,6 +680,7 @@ VRN_CHANNELS = 32  # hidden channels of the VRN's 3x3 convolutions
 VRN_LAYERS = 3  # 3x3 convolution layers of the VRN trunk (receptive field = the 7 x 7 crop)
 LOG_STD_RANGE = (-5.0, 2.0)
 VALUE_SCALE = 10.0  # output scale of the non-residual VRN: discounted HL returns lie in [-100, 0]
+WALL_SCORE = -1e4  # a masking VRN's value at wall tiles: below any return, finite for a softmax
 CENTRE = CROP // 2
 READOUT = [(CENTRE + di, CENTRE + dj) for di, dj in DIRECTIONS]  # N, E, S, W neighbour cells
 
@@ -766,13 +767,18 @@ class VRN(Network):
       Nothing wires the untrained network's argmax to the prior's.
     - `residual=True`: a learned correction added to the prior crop. Its untrained argmax is
       already the prior's best neighbour, and Q only sees the prior's 1-per-tile scale.
+
+    With `mask_walls`, wall tiles (z^I channel 0) get WALL_SCORE, so that no HL action points into
+    a wall (the residual form gets this from the prior's low wall values; the collector's
+    non-residual VRN uses it: README, the collector).
     """
 
     def __init__(self, channels: int = VRN_CHANNELS, layers: int = VRN_LAYERS,
-                 residual: bool = True, value_scale: float = VALUE_SCALE):
+                 residual: bool = True, value_scale: float = VALUE_SCALE,
+                 mask_walls: bool = False):
         super().__init__(channels=channels, layers=layers, residual=residual,
-                         value_scale=value_scale)
-        self.residual, self.value_scale = residual, value_scale
+                         value_scale=value_scale, mask_walls=mask_walls)
+        self.residual, self.value_scale, self.mask_walls = residual, value_scale, mask_walls
         convs = [nn.Conv2d(6 if residual else 7, channels, 3, padding=1), nn.ReLU()]
         for _ in range(layers - 1):
             convs += [nn.Conv2d(channels, channels, 3, padding=1), nn.ReLU()]
@@ -790,7 +796,8 @@ class VRN(Network):
 
     def forward(self, z):
         out = self.correction(self.features(z))[:, 0]
-        return z[:, 1] + out if self.residual else self.value_scale * out
+        values = z[:, 1] + out if self.residual else self.value_scale * out
+        return values.masked_fill(z[:, 0] > 0.5, WALL_SCORE) if self.mask_walls else values
 
     def scores(self, z):
         return readout(self(z))

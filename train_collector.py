@@ -1,8 +1,9 @@
 """The data collector of Sect. 5.2: a hierarchical policy (Sect. 3.2) trained online on setting 1.
 
-HL: the VRN (non-residual form, `common.VRN(residual=False)`) trained by double DQN [34] (squared
-TD error) with HER [1] ("future" goals: tiles the episode reached later, the prior recomputed for
-each), acting by epsilon-greedy argmax while training and by argmax when evaluated. LL: the MLP
+HL: the VRN (non-residual form, `common.VRN(residual=False, mask_walls=True)`: it chooses only
+among the free neighbours) trained by double DQN [34] (squared TD error) with HER [1] ("future"
+goals: tiles the episode reached later, the prior recomputed for each), acting by epsilon-greedy
+argmax while training and by argmax when evaluated. LL: the MLP
 `common.SquashedGaussianMLP` trained by SAC [17] (twin critics, automatic entropy tuning) on the
 sub-goal task. The HL decides exactly at Algorithm 1's segment starts (episode start, tile change,
 H steps), from the same z^I (`common.vrn_input`), and the LL sees the same features
@@ -10,15 +11,15 @@ H steps), from the same z^I (`common.vrn_input`), and the LL sees the same featu
 
 LL sub-task, as the LL sees it (`ll_outcomes`): the sub-episode ends when the agent leaves the
 tile where the HL action began; every step earns the distance (tiles) it closed towards the
-sub-goal tile's centre, and entering the sub-goal tile adds exp(-(|v| / 8)^2) (|v| in tiles/s at
+sub-goal tile's centre, and entering the sub-goal tile adds exp(-(|v| / 12)^2) (|v| in tiles/s at
 that step: an arrival the next sub-goal can still turn from); gamma 0.95. Running out of the H
 steps does not end it (the critic bootstraps). A -1 for entering another tile was tried first:
 early on most tile changes are wrong, and SAC learned to stand still (mean speed 0.01 tiles/s
 after 100k steps). Without the progress term the LL, once its sub-goal was out of reach, kept
 accelerating the wrong way (README: the collector).
-Schedule: for the first 300k env steps the HL acts uniformly at random and does not learn, and SAC
-pre-trains the LL on these random sub-goals; then the LL is fixed and the HL learns over it
-(epsilon 1 -> 0.02 over 210k steps). A fixed LL keeps the HL's MDP stationary, and an LL trained
+Schedule: for the first 300k env steps the HL acts uniformly at random (among the free
+neighbours) and does not learn, and SAC pre-trains the LL on these random sub-goals; then the LL
+is fixed and the HL learns over it (epsilon 1 -> 0.02 over 210k steps). A fixed LL keeps the HL's MDP stationary, and an LL trained
 jointly with the HL did worse than one pre-trained on random sub-goals (README: the collector).
 HL transitions: r^Z and gamma^Z of Eq. (5) from the env's reward (-1 per step, 0 on the step that
 reaches the goal) over up to --hl-n-step consecutive segments (n-step targets: 1 segment plateaued
@@ -66,7 +67,8 @@ class Args:
         **{name: common.NON_NEGATIVE for name in (
             "seed", "hl_learning_starts", "her_k", "ll_learning_starts", "ll_updates",
             "ll_learning_ends", "ll_arrival_speed", "ll_progress_weight", "exploration_steps")},
-        **{name: common.POSITIVE for name in ("hl_learning_rate", "ll_policy_lr", "ll_q_lr")},
+        **{name: common.POSITIVE for name in ("hl_learning_rate", "hl_learning_rate_end",
+                                              "ll_policy_lr", "ll_q_lr")},
         **{name: common.UNIT for name in ("mediocre_success", "hl_gamma", "epsilon_start",
                                           "epsilon_end", "ll_gamma")},
         "hl_tau": common.UNIT_OPEN_LOW, "ll_tau": common.UNIT_OPEN_LOW,
@@ -102,8 +104,14 @@ class Args:
 
     hl_channels: int = common.VRN_CHANNELS
     """hidden channels of the HL VRN's 3x3 convolutions"""
+    hl_mask_walls: bool = True
+    """the HL chooses (greedily and when exploring) only among the free neighbours: the VRN gives
+    wall tiles common.WALL_SCORE"""
     hl_learning_rate: float = 5e-4
     """Adam learning rate of the HL VRN"""
+    hl_learning_rate_end: float | None = None
+    """with this, the HL learning rate decays linearly from --hl-learning-rate at
+    --hl-learning-starts to this at --total-steps (None: constant)"""
     hl_batch_size: int = 64
     """HL transitions per DQN gradient step"""
     hl_buffer_size: int = 300_000
@@ -145,7 +153,7 @@ class Args:
     """LL replay capacity"""
     ll_gamma: float = 0.95
     """discount of the LL sub-task"""
-    ll_arrival_speed: float = 8.0
+    ll_arrival_speed: float = 12.0
     """the LL's reward for entering its sub-goal tile is exp(-(speed / this)^2), speed in tiles/s:
     an arrival that the next sub-goal can still turn from; 0 = a plain +1"""
     ll_progress_weight: float = 1.0
@@ -369,7 +377,8 @@ class Collector:
         self.rng = np.random.default_rng(args.seed)
         self.goal_maps = GoalMaps()
         self.pairs = common.start_goal_pairs(1)
-        self.hl = common.VRN(channels=args.hl_channels, residual=False).to(device)
+        self.hl = common.VRN(channels=args.hl_channels, residual=False,
+                             mask_walls=args.hl_mask_walls).to(device)
         self.hl_target = copy.deepcopy(self.hl)
         self.hl_optimizer = torch.optim.Adam(self.hl.parameters(), lr=args.hl_learning_rate)
         self.sac = SAC(args, device)
@@ -420,15 +429,25 @@ class Collector:
         progress = min(1.0, (self.env_steps - a.hl_learning_starts) / max(1, a.exploration_steps))
         return a.epsilon_start + progress * (a.epsilon_end - a.epsilon_start)
 
+    def hl_learning_rate(self) -> float:
+        a = self.args
+        if a.hl_learning_rate_end is None:
+            return a.hl_learning_rate
+        progress = min(1.0, max(0.0, (self.env_steps - a.hl_learning_starts)
+                                / max(1, a.total_steps - a.hl_learning_starts)))
+        return a.hl_learning_rate + progress * (a.hl_learning_rate_end - a.hl_learning_rate)
+
     def choose_options(self, rows: np.ndarray) -> np.ndarray:
-        """Epsilon-greedy argmax of the VRN's Q at z^I (Alg. 1's segment starts)."""
-        options = self.rng.integers(common.NUM_OPTIONS, size=len(rows))
+        """Epsilon-greedy argmax of the VRN's Q at z^I (Alg. 1's segment starts); the random
+        choice is uniform over the free neighbours with --hl-mask-walls, else over all four."""
+        z = common.vrn_input(self.states[rows], self.goal_maps.maps, self.map_rows[rows])
+        allowed = common.readout(z[:, 0]) < 0.5 if self.args.hl_mask_walls else True
+        options = np.where(allowed, self.rng.random((len(rows), common.NUM_OPTIONS)), -1.0)
+        options = options.argmax(axis=1)
         greedy = self.rng.random(len(rows)) >= self.epsilon()
         if greedy.any():
-            z = common.vrn_input(self.states[rows[greedy]], self.goal_maps.maps,
-                                 self.map_rows[rows[greedy]])
             with torch.no_grad():
-                q = self.hl.scores(torch.as_tensor(z, device=self.device))
+                q = self.hl.scores(torch.as_tensor(z[greedy], device=self.device))
             options[greedy] = q.argmax(dim=1).cpu().numpy()
         return options
 
@@ -512,6 +531,8 @@ class Collector:
         z_next = torch.as_tensor(common.vrn_input(batch["end_states"], maps, batch["maps"]),
                                  device=self.device)
         b = self.tensors(batch)
+        for group in self.hl_optimizer.param_groups:
+            group["lr"] = self.hl_learning_rate()
         with torch.no_grad():
             target = double_dqn_target(self.hl.scores(z_next), self.hl_target.scores(z_next),
                                        b["rewards"], b["discounts"], b["dones"])

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 
+import collect_data
 import common
 import train_collector as tc
 from conftest import run_script
@@ -153,6 +154,55 @@ def test_untrained_non_residual_vrn_does_not_follow_the_prior():
     assert (plain.scores(z).argmax(1) == best).float().mean() < 0.6
 
 
+def test_masking_vrn_never_scores_a_wall_neighbour():
+    """mask_walls: wall tiles of z^I get WALL_SCORE, free tiles keep the unmasked values, and the
+    flag survives a checkpoint's rebuild."""
+    torch.manual_seed(0)
+    z = torch.randn(300, 6, common.CROP, common.CROP)
+    z[:, 0] = (torch.rand(300, common.CROP, common.CROP) < 0.5).float()
+    c = common.CROP // 2
+    z[:, 0, c, c + 1] = 0.0  # the east neighbour is always free
+    plain = common.VRN(residual=False)
+    masked = common.build_network(common.VRN(residual=False, mask_walls=True).entry())
+    masked.load_state_dict(plain.state_dict())
+    walls = common.readout(z[:, 0]) > 0.5
+    with torch.no_grad():
+        got, unmasked = masked.scores(z), plain.scores(z)
+    assert masked.mask_walls and walls.any()
+    assert (got[walls] == common.WALL_SCORE).all()
+    assert torch.equal(got[~walls], unmasked[~walls])
+    assert not walls.gather(1, got.argmax(1, keepdim=True)).any()
+
+
+def test_collector_explores_only_free_neighbours():
+    """While the HL acts at random (epsilon 1), every option of --hl-mask-walls points to a free
+    tile, and all four directions occur where they are free."""
+    collector = tc.Collector(common.cli(tc.Args, ["--num-envs", "16"]), torch.device("cpu"))
+    collector.start_episodes()
+    rows = np.arange(16)
+    tiles = common.tiles_of(collector.states[:, :2])
+    options = np.stack([collector.choose_options(rows) for _ in range(50)])
+    subgoals = tiles[None] + common.DIRECTIONS[options]
+    layouts = common.layouts()[collector.layout_ids]
+    assert not layouts[rows[None], subgoals[..., 0], subgoals[..., 1]].any()
+    free = ~layouts[rows[:, None], tiles[:, None, 0] + common.DIRECTIONS[:, 0],
+                    tiles[:, None, 1] + common.DIRECTIONS[:, 1]]
+    chosen = (options[..., None] == np.arange(4)).any(axis=0)
+    assert np.array_equal(chosen, free)
+
+
+def test_hl_learning_rate_decays_linearly_from_the_hl_start_to_the_end():
+    argv = ["--total-steps", "1200", "--hl-learning-starts", "200", "--hl-learning-rate", "1e-3"]
+    constant = tc.Collector(common.cli(tc.Args, argv + ["--num-envs", "1"]), torch.device("cpu"))
+    decaying = tc.Collector(common.cli(tc.Args, argv + ["--num-envs", "1",
+                                                        "--hl-learning-rate-end", "1e-4"]),
+                            torch.device("cpu"))
+    for steps, expected in ((0, 1e-3), (200, 1e-3), (700, 5.5e-4), (1200, 1e-4), (5000, 1e-4)):
+        constant.env_steps = decaying.env_steps = steps
+        assert constant.hl_learning_rate() == 1e-3
+        assert decaying.hl_learning_rate() == pytest.approx(expected)
+
+
 TINY = ["--total-steps", "1200", "--checkpoint-every", "600", "--num-envs", "4",
         "--eval-episodes", "1", "--ll-learning-starts", "200", "--hl-learning-starts", "400",
         "--hl-batch-size", "8", "--ll-batch-size", "16", "--hl-update-every", "1"]
@@ -237,3 +287,22 @@ def test_tiny_run_resumes_and_refuses_to_overwrite(tiny_run, tmp_path):
         history = json.load(f)["checkpoints"]
     assert [h["env_steps"] for h in history] == [600, 1200, 1800]
     assert history[-1]["wall_time_s"] >= history[1]["wall_time_s"]
+
+
+def test_committed_collectors_load_and_match_their_record():
+    """collectors/: the two checkpoints that collect_data.py uses by default, with the sha256 and
+    the source run recorded by --select."""
+    root = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "collectors")
+    with open(os.path.join(root, "collectors.json")) as f:
+        record = json.load(f)
+    for quality in ("optimal", "mediocre"):
+        path = os.path.join(root, f"{quality}.pt")
+        assert collect_data.collector_path(collect_data.Args(quality=quality)) == path
+        assert collect_data.sha256(path) == record[quality]["sha256"]
+        checkpoint = common.load_checkpoint(path)
+        assert checkpoint["algorithm"] == "collector"
+        assert checkpoint["env_steps"] == record[quality]["env_steps"]
+        hl_spec = checkpoint["policy"]["hl"]["spec"]
+        assert hl_spec["type"] == "VRN" and not hl_spec["residual"] and hl_spec["mask_walls"]
+        assert isinstance(common.load_policy(path), common.HierarchicalPolicy)
+    assert record["mediocre"]["env_steps"] < record["optimal"]["env_steps"]
