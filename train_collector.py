@@ -19,8 +19,9 @@ after 100k steps). Without the progress term the LL, once its sub-goal was out o
 accelerating the wrong way (README: the collector).
 Schedule: for the first 300k env steps the HL acts uniformly at random (among the free
 neighbours) and does not learn, and SAC pre-trains the LL on these random sub-goals; then the LL
-is fixed and the HL learns over it (epsilon 1 -> 0.02 over 210k steps). A fixed LL keeps the HL's MDP stationary, and an LL trained
-jointly with the HL did worse than one pre-trained on random sub-goals (README: the collector).
+is fixed and the HL learns over it (epsilon 1 -> 0.02 over 210k steps). A fixed LL keeps the
+HL's MDP stationary, and an LL trained jointly with the HL did worse than one pre-trained on
+random sub-goals (README: the collector).
 HL transitions: r^Z and gamma^Z of Eq. (5) from the env's reward (-1 per step, 0 on the step that
 reaches the goal) over up to --hl-n-step consecutive segments (n-step targets: 1 segment plateaued
 lower, README), done only on reaching the goal.
