@@ -797,10 +797,16 @@ class VRN(Network):
     def forward(self, z):
         out = self.correction(self.features(z))[:, 0]
         values = z[:, 1] + out if self.residual else self.value_scale * out
-        return values.masked_fill(z[:, 0] > 0.5, WALL_SCORE) if self.mask_walls else values
+        return values.masked_fill(walls_of(z), WALL_SCORE) if self.mask_walls else values
 
     def scores(self, z):
         return readout(self(z))
+
+
+def walls_of(z_input):
+    """(B, 7, 7) True where z^I (tensor or array) has a wall: the cells a masking VRN gives
+    WALL_SCORE."""
+    return z_input[:, 0] > 0.5
 
 
 def readout(value_map):

@@ -423,26 +423,30 @@ class Collector:
         self.segments[k] = []
         self.segment_steps[k] = common.H  # forces an HL decision at the episode start
 
+    def since_hl_start(self, start: float, end: float, span: int) -> float:
+        """Linear from `start` at --hl-learning-starts to `end` `span` env steps later, then
+        constant."""
+        progress = (self.env_steps - self.args.hl_learning_starts) / max(1, span)
+        return start + min(1.0, max(0.0, progress)) * (end - start)
+
     def epsilon(self) -> float:
         a = self.args
         if self.env_steps < a.hl_learning_starts:
             return 1.0
-        progress = min(1.0, (self.env_steps - a.hl_learning_starts) / max(1, a.exploration_steps))
-        return a.epsilon_start + progress * (a.epsilon_end - a.epsilon_start)
+        return self.since_hl_start(a.epsilon_start, a.epsilon_end, a.exploration_steps)
 
     def hl_learning_rate(self) -> float:
         a = self.args
         if a.hl_learning_rate_end is None:
             return a.hl_learning_rate
-        progress = min(1.0, max(0.0, (self.env_steps - a.hl_learning_starts)
-                                / max(1, a.total_steps - a.hl_learning_starts)))
-        return a.hl_learning_rate + progress * (a.hl_learning_rate_end - a.hl_learning_rate)
+        return self.since_hl_start(a.hl_learning_rate, a.hl_learning_rate_end,
+                                   a.total_steps - a.hl_learning_starts)
 
     def choose_options(self, rows: np.ndarray) -> np.ndarray:
         """Epsilon-greedy argmax of the VRN's Q at z^I (Alg. 1's segment starts); the random
         choice is uniform over the free neighbours with --hl-mask-walls, else over all four."""
         z = common.vrn_input(self.states[rows], self.goal_maps.maps, self.map_rows[rows])
-        allowed = common.readout(z[:, 0]) < 0.5 if self.args.hl_mask_walls else True
+        allowed = ~common.readout(common.walls_of(z)) if self.args.hl_mask_walls else True
         options = np.where(allowed, self.rng.random((len(rows), common.NUM_OPTIONS)), -1.0)
         options = options.argmax(axis=1)
         greedy = self.rng.random(len(rows)) >= self.epsilon()
