@@ -2,7 +2,8 @@
 
 A Gaussian policy pi(a | s) is fitted by maximum likelihood to the dataset's actions.
 `--arch mlp`: the LL MLP on the flat features (state, goal offset, 8 neighbour occupancies);
-`--arch vrn`: the VRN trunk over z^I with a widened fully-connected head (common.BCVRN).
+`--arch vrn`: the VRN trunk over z^I with a widened fully-connected head (common.BCVRN;
+`--vrn-residual` gives it the trunk of the residual VRN, an ablation).
 
     python bc.py --dataset optimal.npz --arch vrn
 """
@@ -22,8 +23,8 @@ ALGORITHMS = {"mlp": "bc", "vrn": "bc_vrn"}
 
 
 @dataclass
-class Args(common.TrainArgs):
-    RANGES: ClassVar[dict] = {**common.TrainArgs.RANGES, "learning_rate": common.POSITIVE}
+class Args(common.VRNArgs):
+    RANGES: ClassVar[dict] = {**common.VRNArgs.RANGES, "learning_rate": common.POSITIVE}
     arch: Literal["mlp", "vrn"] = "mlp"
     """mlp: the LL MLP architecture (BC); vrn: the VRN architecture (BC VRN)"""
     learning_rate: float = 3e-4
@@ -42,7 +43,7 @@ def main(args: Args) -> None:
     features = common.ll_features(observations, data["goals"], maps, episodes)
     actions = torch.as_tensor(data["actions"])
 
-    net = (common.GaussianMLP() if args.arch == "mlp" else common.BCVRN()).to(device)
+    net = (common.GaussianMLP() if args.arch == "mlp" else common.BCVRN(residual=args.vrn_residual)).to(device)
     optimizer = torch.optim.Adam(net.parameters(), lr=args.learning_rate)
     rng = np.random.default_rng(args.seed)
 

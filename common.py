@@ -757,25 +757,26 @@ class VRN(Network):
     """The Value Refinement Network (Sect. 3.3): z^I (B, 6, 7, 7) -> a refined 7 x 7 value map.
 
     The values at the centre's N/E/S/W neighbours are the 4 HL action scores: softmax = the
-    Soft-VRN policy omega(o | z^I), the scores themselves = Q(z^I, o) (stage 2, the collector's
-    DQN). 3x3 convolutions (same padding) see the prior channel relative to the agent's tile value
-    v (a plan reads alike wherever the goal is). Two forms:
+    Soft-VRN policy omega(o | z^I), the scores themselves = Q(z^I, o) (stage 2, HBCQ, the
+    collector's DQN). 3x3 convolutions (same padding) see the prior channel relative to the
+    agent's tile value v (a plan reads alike wherever the goal is). Two forms:
 
-    - `residual=False` (Sect. 3.3 as printed): the prior crop is an input channel (relative, in
-      units of PRIOR_CLIP) beside v / GRID broadcast (how far the goal is), and the refined map
-      is the network's output times `value_scale`, on the scale of discounted per-step returns.
-      Nothing wires the untrained network's argmax to the prior's.
-    - `residual=True`: a learned correction added to the prior crop. Its untrained argmax is
-      already the prior's best neighbour, and Q only sees the prior's 1-per-tile scale.
+    - `residual=False`, the default (Sect. 3.3 as printed): the prior crop is an input channel
+      (relative, in units of PRIOR_CLIP) beside v / GRID broadcast (how far the goal is), and the
+      refined map is the network's output times `value_scale`, on the scale of discounted
+      per-step returns. Nothing wires the untrained network's argmax to the prior's.
+    - `residual=True` (`--vrn-residual`, an ablation): a learned correction added to the prior
+      crop. Its untrained argmax is already the prior's best neighbour, and Q only sees the
+      prior's 1-per-tile scale.
 
-    With `mask_walls`, wall tiles (z^I channel 0) get WALL_SCORE, so that no HL action points into
-    a wall (the residual form gets this from the prior's low wall values; the collector's
-    non-residual VRN uses it: README, the collector).
+    With `mask_walls` (the default), wall tiles (z^I channel 0) get WALL_SCORE, so that no HL
+    action points into a wall: the collector's data has no such action, and the residual form
+    gets the same from the prior's low wall values.
     """
 
     def __init__(self, channels: int = VRN_CHANNELS, layers: int = VRN_LAYERS,
-                 residual: bool = True, value_scale: float = VALUE_SCALE,
-                 mask_walls: bool = False):
+                 residual: bool = False, value_scale: float = VALUE_SCALE,
+                 mask_walls: bool = True):
         super().__init__(channels=channels, layers=layers, residual=residual,
                          value_scale=value_scale, mask_walls=mask_walls)
         self.residual, self.value_scale, self.mask_walls = residual, value_scale, mask_walls
@@ -827,9 +828,9 @@ class BCVRN(Network):
     uses_vrn_input = True
 
     def __init__(self, channels: int = VRN_CHANNELS, layers: int = VRN_LAYERS,
-                 hidden: int = HIDDEN):
-        super().__init__(channels=channels, layers=layers, hidden=hidden)
-        self.vrn = VRN(channels, layers)
+                 hidden: int = HIDDEN, residual: bool = False):
+        super().__init__(channels=channels, layers=layers, hidden=hidden, residual=residual)
+        self.vrn = VRN(channels, layers, residual=residual)
         self.head = mlp(channels * CROP * CROP + FEATURE_DIM, 4, hidden)
 
     def forward(self, features, z):
@@ -1008,11 +1009,22 @@ def load_policy(path: str) -> Policy:
     return policy_from_entry(load_checkpoint(path)["policy"])
 
 
-def stage1_entry_or_exit(path: str | None) -> dict:
-    """The policy entry of a horible_stage1.py checkpoint (`--stage1` of stage 2 and HBCQ)."""
-    if path is None:
+def hierarchical_entry_or_exit(path: str, algorithms, args, flag: str) -> dict:
+    """The policy entry of a hierarchical checkpoint that a run builds on (`flag`); its HL VRN must
+    have the form that --vrn-residual asks for (a chain of runs uses one form)."""
+    entry = load_checkpoint_or_exit(path, algorithms)["policy"]
+    residual = entry["hl"]["spec"].get("residual")
+    if residual != args.vrn_residual:
+        exit_with_error(f"{flag} {path}: its HL VRN has residual={residual}, this run has "
+                        f"--vrn-residual {args.vrn_residual}: give every run of a chain the same")
+    return entry
+
+
+def stage1_entry_or_exit(args) -> dict:
+    """The policy entry of the horible_stage1.py checkpoint `--stage1` (of stage 2 and HBCQ)."""
+    if args.stage1 is None:
         exit_with_error("--stage1 PATH (a horible_stage1.py checkpoint) is required")
-    return load_checkpoint_or_exit(path, {"stage1", "stage1_init"})["policy"]
+    return hierarchical_entry_or_exit(args.stage1, {"stage1", "stage1_init"}, args, "--stage1")
 
 
 def load_checkpoint_or_exit(path: str, algorithms=None) -> dict:
@@ -1223,11 +1235,20 @@ class TrainArgs:
 
 
 @dataclass
-class BCQArgs(TrainArgs):
+class VRNArgs(TrainArgs):
+    """The arguments of a script whose policy has a VRN."""
+
+    vrn_residual: bool = False
+    """the residual VRN (the prior crop plus a learned correction), an ablation; default: the
+    refined-value VRN of Sect. 3.3 (common.VRN)"""
+
+
+@dataclass
+class BCQArgs(VRNArgs):
     """The HL offline RL of horible_stage2.py and hbcq.py; defaults of discrete BCQ (sfujim/BCQ)."""
 
     RANGES: ClassVar[dict] = {**TrainArgs.RANGES, "learning_rate": POSITIVE, "gamma": UNIT,
-                              "tau": UNIT_OPEN_LOW, "threshold": UNIT}
+                              "tau": UNIT_OPEN_LOW, "threshold": UNIT, "kappa": POSITIVE}
 
     stage1: str | None = None
     """a horible_stage1.py checkpoint (stage1/stage1_init): its LL pi; stage 2 also uses its HL"""
@@ -1241,6 +1262,9 @@ class BCQArgs(TrainArgs):
     """Polyak rate of the target network, every step (Alg. 2, l. 17)"""
     threshold: float = BCQ_THRESHOLD
     """tau_BCQ of Eq. (11): o is allowed where omega(o | z) / max omega >= this"""
+    kappa: float = 1.0
+    """kappa of the Huber loss l_kappa of Eq. (13): quadratic for TD errors below it, linear
+    above"""
 
 
 def seed_everything(seed: int) -> None:
@@ -1283,9 +1307,15 @@ def tensorboard_writer(folder: str):
 RUN_FILES = ("checkpoint.pt", "results.json")  # what a finished run folder holds
 
 
+def best_evaluation(curve: list) -> dict:
+    """A run's best policy: the evaluation with the highest setting-1 success (the layouts of the
+    data), ties to the later one; its three settings are reported together."""
+    return max(reversed(curve), key=lambda point: point["setting_1"])
+
+
 class Run:
     """Bookkeeping of one training run: run folder, TensorBoard when installed, evaluations
-    (best and last success rate per setting), `checkpoint.pt` and `results.json`.
+    (the best and the last), `checkpoint.pt` and `results.json`.
 
     Made before any work (its wall time counts from then): it refuses a folder that cannot be
     written, and one that holds a finished run unless --overwrite. The folder itself is made at
@@ -1331,14 +1361,16 @@ class Run:
         return rates
 
     def finish(self, policy_entry: dict, **extra) -> dict:
-        """Save the checkpoint and results.json (best over evaluations and last, per setting)."""
+        """Save the checkpoint and results.json: the best evaluation (best_evaluation) and the
+        last, each with its three settings."""
         if not self.curve:
             raise RuntimeError("finish() before any evaluation")
         save_checkpoint(os.path.join(self.out, "checkpoint.pt"), self.algorithm, self.args,
                         policy_entry)
         keys = [f"setting_{s}" for s in (1, 2, 3)]
+        best = best_evaluation(self.curve)
         results = {"algorithm": self.algorithm, "dataset": self.args.dataset, "seed": self.args.seed,
-                   "best": {k: max(point[k] for point in self.curve) for k in keys},
+                   "best": {k: best[k] for k in keys}, "best_iteration": best["iteration"],
                    "last": {k: self.curve[-1][k] for k in keys}, "curve": self.curve,
                    "wall_time_s": round(time.time() - self.start, 1), **extra}
         tmp = os.path.join(self.out, "results.json.tmp")

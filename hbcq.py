@@ -36,14 +36,14 @@ def main(args: Args) -> None:
     if args.eval_only:
         return common.eval_only(args, {ALGORITHM})
     run = common.Run(ALGORITHM, args)
-    entry = common.stage1_entry_or_exit(args.stage1)
+    entry = common.stage1_entry_or_exit(args)
     common.seed_everything(args.seed)
     device = common.train_device(args)
     ll = common.build_network(entry["ll"]).to(device).requires_grad_(False)
-    q = common.build_network(entry["hl"]) if args.init_from_stage1 else common.VRN()
+    q = common.build_network(entry["hl"]) if args.init_from_stage1 else common.VRN(residual=args.vrn_residual)
     q = q.to(device).train()
     target = copy.deepcopy(q).requires_grad_(False)
-    imitation = common.VRN().to(device)
+    imitation = common.VRN(residual=args.vrn_residual).to(device)
     segments = common.hl_dataset(common.load_dataset_or_exit(args.dataset), args.gamma)
     labels = torch.as_tensor(segments.labels, device=device)
 
@@ -58,7 +58,7 @@ def main(args: Args) -> None:
                                   imitation.scores(z_next), rewards, discounts, dones,
                                   args.threshold)  # Eq. (13)-(14)
         q_labelled = q.scores(z).gather(1, labels[index, None])[:, 0]
-        td_loss = F.huber_loss(q_labelled, y)  # Eq. (17)
+        td_loss = F.huber_loss(q_labelled, y, delta=args.kappa)  # Eq. (17)
         imitation_loss = F.cross_entropy(imitation.scores(z), labels[index])  # generative model
         optimizer.zero_grad()
         (td_loss + imitation_loss).backward()

@@ -26,8 +26,8 @@ ALGORITHM = "hhim"
 
 
 @dataclass
-class Args(common.TrainArgs):
-    RANGES: ClassVar[dict] = {**common.TrainArgs.RANGES, "learning_rate": common.POSITIVE}
+class Args(common.VRNArgs):
+    RANGES: ClassVar[dict] = {**common.VRNArgs.RANGES, "learning_rate": common.POSITIVE}
     iterations: int = 10000
     """gradient steps (the paper: 10000 for the HHIM row, 2500 as the init of stage 1)"""
     batch_size: int = 256
@@ -45,7 +45,8 @@ def main(args: Args) -> None:
     segments = common.hl_dataset(common.load_dataset_or_exit(args.dataset))
     labels = torch.as_tensor(segments.labels, device=device)
 
-    hl, ll = common.VRN().to(device), common.GaussianMLP().to(device)
+    hl = common.VRN(residual=args.vrn_residual).to(device)
+    ll = common.GaussianMLP().to(device)
     optimizer = torch.optim.Adam([*hl.parameters(), *ll.parameters()], lr=args.learning_rate)
     rng = np.random.default_rng(args.seed)
 

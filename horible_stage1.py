@@ -28,8 +28,8 @@ ALGORITHMS = {False: "stage1", True: "stage1_init"}  # keyed by whether --init i
 
 
 @dataclass
-class Args(common.TrainArgs):
-    RANGES: ClassVar[dict] = {**common.TrainArgs.RANGES, "learning_rate_hl": common.POSITIVE,
+class Args(common.VRNArgs):
+    RANGES: ClassVar[dict] = {**common.VRNArgs.RANGES, "learning_rate_hl": common.POSITIVE,
                               "learning_rate_ll": common.POSITIVE, "k_hl": common.AT_LEAST_1,
                               "k_ll": common.AT_LEAST_1, "accuracy_segments": common.AT_LEAST_1}
     init: str | None = None
@@ -66,9 +66,9 @@ def main(args: Args) -> None:
     device = common.train_device(args)
     torch.set_flush_denormal(True)  # posteriors of ~1e-40 (denormals) slow the LL backward 2x
     if args.init is None:
-        hl, ll = common.VRN(), common.GaussianMLP()
+        hl, ll = common.VRN(residual=args.vrn_residual), common.GaussianMLP()
     else:
-        entry = common.load_checkpoint_or_exit(args.init, {"hhim"})["policy"]
+        entry = common.hierarchical_entry_or_exit(args.init, {"hhim"}, args, "--init")
         hl, ll = common.build_network(entry["hl"]), common.build_network(entry["ll"])
     hl, ll = hl.to(device).train(), ll.to(device).train()
     segments = common.hl_dataset(common.load_dataset_or_exit(args.dataset))

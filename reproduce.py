@@ -14,6 +14,7 @@ Jobs run in local processes (`--workers`), or on a Dask cluster (`--dask ADDRESS
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import shlex
@@ -58,8 +59,9 @@ class Args:
     (a check that everything runs, used by the tests)"""
     seeds: int | None = None
     """override the preset's number of seeds"""
-    results: str = "results"
-    """results folder: runs/ (one folder per job), table1.md, plots"""
+    results: str | None = None
+    """results folder: runs/ (one folder per job), table1.md, plots (default: results for the
+    paper preset, results/quick for quick, results/smoke for smoke, so presets never mix)"""
     data_dir: str = "."
     """where optimal.npz and mediocre.npz are (collected there when missing)"""
     workers: int = max(1, len(os.sched_getaffinity(0)))
@@ -207,6 +209,27 @@ def verdicts(table) -> list[str]:
     return lines
 
 
+def fidelity(table, paper) -> dict:
+    """How close the best policies' means are to the paper's Table 1: the cells within 0.10 of
+    the paper's value, the mean absolute deviation, and the fraction of row orderings as in the
+    paper (in every column, the pairs of rows whose paper values differ by more than 0.05; a tie
+    of ours counts as a different ordering)."""
+    deviations, same_order = [], []
+    for d, dataset in enumerate(DATASETS):
+        for s, setting in enumerate(SETTINGS):
+            column = {row: (table[row, dataset]["best"][setting][0], paper[row][3 * d + s][0])
+                      for row in ROWS if (row, dataset) in table}
+            deviations += [abs(ours - theirs) for ours, theirs in column.values()]
+            for (ours_a, paper_a), (ours_b, paper_b) in itertools.combinations(column.values(), 2):
+                if abs(paper_a - paper_b) > 0.05:
+                    same_order.append((ours_a - ours_b) * (paper_a - paper_b) > 0)
+    return {"cells": len(deviations),
+            "within_0.10": int(sum(deviation <= 0.10 + 1e-12 for deviation in deviations)),
+            "mean_absolute_deviation": float(np.mean(deviations)) if deviations else float("nan"),
+            "pairs": len(same_order),
+            "orderings": float(np.mean(same_order)) if same_order else float("nan")}
+
+
 def write_report(args: Args, seconds: float) -> str:
     table = aggregate(os.path.join(args.results, "runs"))
     paper = json.load(open(os.path.join(ROOT, "results", "paper_table1.json")))["rows"]
@@ -222,7 +245,9 @@ def write_report(args: Args, seconds: float) -> str:
             f"runs' wall times {run_minutes:.1f} min; machine: {os.cpu_count()} CPU cores, no GPU "
             f"used. Cells: mean +- standard error over seeds of the success rate (12 layouts x "
             f"--eval-episodes per setting and seed: 120 for the paper preset, 60 for quick); "
-            f"[the paper's value].\n"]
+            f"[the paper's value]. A run's best policy is its evaluation with the highest "
+            f"setting-1 success (ties to the later one), with all three settings of that one "
+            f"evaluation; its last policy is its final evaluation.\n"]
     for kind in ("best", "last"):
         text.append(f"\n## {kind.capitalize()} policies\n\n{header}")
         for row in ROWS:
@@ -234,6 +259,15 @@ def write_report(args: Args, seconds: float) -> str:
                     mine = f"{ours[kind][setting][0]:.3f} +- {ours[kind][setting][1]:.3f}" if ours else "-"
                     cells.append(f"{mine} [{pm:.3f} +- {ps:.3f}]" if kind == "best" else mine)
             text.append(f"| {row} | " + " | ".join(cells) + " |\n")
+    figures = fidelity(table, paper)
+    text.append(f"\n## Fidelity to the paper (best policies' means)\n\n"
+                f"- cells within 0.10 of the paper's value: {figures['within_0.10']}/"
+                f"{figures['cells']}\n"
+                f"- mean absolute deviation from the paper: "
+                f"{figures['mean_absolute_deviation']:.3f}\n"
+                f"- row orderings as in the paper: {figures['orderings']:.2f} (of "
+                f"{figures['pairs']} pairs of rows whose paper values differ by more than 0.05, "
+                f"within a column)\n")
     text.append("\n## Hypotheses (best policies; 'holds' = difference > 2 standard errors)\n\n")
     text += [f"- {line}\n" if not line.startswith("H.") else f"\n{line}\n\n" for line in verdicts(table)]
     text.append("\nPlots: `table1.png` (best policies), `curves.png` (success vs iteration).\n")
@@ -282,6 +316,8 @@ def plot(table, paper, results_dir) -> None:
 
 def main(args: Args) -> None:
     start = time.time()
+    if args.results is None:
+        args.results = os.path.join("results", *([] if args.preset == "paper" else [args.preset]))
     common.check_writable(args.results, "--results", folder=True)
     if args.table_only and not aggregate(os.path.join(args.results, "runs")):
         common.exit_with_error(f"--table-only: no finished runs (RUN/results.json) in "

@@ -91,8 +91,8 @@ class Args:
     eval_episodes: int = 10
     """evaluation episodes per layout of setting 1 at each checkpoint (12 layouts)"""
     eval_only: bool = False
-    """only evaluate --checkpoint on setting 1, with its own HL, the prior-following HL and the
-    velocity tie-break HL"""
+    """only evaluate --checkpoint on setting 1, with its own HL, the prior-following HL, the
+    velocity tie-break HL and the untrained VRNs of the learners (seeded by --seed)"""
     checkpoint: str | None = None
     """the checkpoint that --eval-only evaluates"""
     select: str | None = None
@@ -608,9 +608,15 @@ def velocity_tie_break_hl(z_input: np.ndarray) -> np.ndarray:
 def evaluate_setting1(policy_entry: dict, episodes_per_layout: int, seed: int,
                       hl: str = "own") -> dict:
     """Success on setting 1 over the checkpoint's LL with its own HL ("own"), the prior-following
-    HL ("prior") or `velocity_tie_break_hl` ("tie-break"); deterministic actions."""
+    HL ("prior"), `velocity_tie_break_hl` ("tie-break"), or an untrained learner's VRN
+    ("untrained" of the default form, "untrained residual"); deterministic actions."""
     policy = common.policy_from_entry(policy_entry)
-    if hl != "own":
+    if hl.startswith("untrained"):
+        torch.manual_seed(seed)
+        untrained = common.hierarchical_policy(common.VRN(residual=hl.endswith("residual")),
+                                               common.build_network(policy_entry["ll"]))
+        policy = common.HierarchicalPolicy(untrained.choose_options, policy.low_level)
+    elif hl != "own":
         choose = collect_data.PriorFollowingHL(0.0, seed) if hl == "prior" else velocity_tie_break_hl
         policy = common.HierarchicalPolicy(choose, policy.low_level)
     return common.evaluate(policy, common.evaluation_episodes(1, episodes_per_layout, seed), seed)
@@ -670,12 +676,13 @@ def eval_only(args: Args) -> None:
     if entry["kind"] != "hierarchical":
         common.exit_with_error(f"{args.checkpoint}: not a hierarchical checkpoint")
     seed = common.EVAL_SEED + 1000 * args.seed
-    rates = {hl: evaluate_setting1(entry, args.eval_episodes, seed, hl)
-             for hl in ("own", "prior", "tie-break")}
+    names = {"own": "its own HL", "prior": "prior-following HL",
+             "tie-break": "velocity tie-break HL", "untrained": "untrained VRN",
+             "untrained residual": "untrained residual VRN"}
+    rates = {hl: evaluate_setting1(entry, args.eval_episodes, seed, hl) for hl in names}
     print(f"setting 1, {12 * args.eval_episodes} episodes, same LL: " + "; ".join(
         f"{name} {rates[hl]['success_rate']:.3f} (mean length {rates[hl]['mean_length']:.0f})"
-        for hl, name in (("own", "its own HL"), ("prior", "prior-following HL"),
-                         ("tie-break", "velocity tie-break HL"))))
+        for hl, name in names.items()))
 
 
 def select(args: Args) -> None:

@@ -137,10 +137,11 @@ def test_squashed_gaussian_density_matches_torch_distributions():
     assert torch.allclose(net.mean_action(features), torch.tanh(mean))
 
 
-def test_untrained_non_residual_vrn_does_not_follow_the_prior():
-    """z^I with a clear best prior neighbour: the untrained residual VRN always picks it, the
-    non-residual one only as often as chance allows."""
+def test_untrained_default_vrn_does_not_follow_the_prior():
+    """z^I with a clear best prior neighbour and no walls: the untrained residual VRN always picks
+    it, the default (refined-value) VRN only as often as chance allows."""
     z = torch.randn(400, 6, common.CROP, common.CROP)
+    z[:, 0] = 0.0
     c = common.CROP // 2
     best = torch.randint(4, (400,))
     z[:, 1] = -20.0
@@ -149,7 +150,8 @@ def test_untrained_non_residual_vrn_does_not_follow_the_prior():
         z[k, 1, c, c] = -10.0
         z[k, 1, c + di, c + dj] = -9.0
     torch.manual_seed(0)
-    residual, plain = common.VRN(residual=True), common.VRN(residual=False)
+    residual, plain = common.VRN(residual=True), common.VRN()
+    assert not plain.residual and plain.mask_walls
     assert (residual.scores(z).argmax(1) == best).float().mean() > 0.95
     assert (plain.scores(z).argmax(1) == best).float().mean() < 0.6
 
@@ -162,7 +164,7 @@ def test_masking_vrn_never_scores_a_wall_neighbour():
     z[:, 0] = (torch.rand(300, common.CROP, common.CROP) < 0.5).float()
     c = common.CROP // 2
     z[:, 0, c, c + 1] = 0.0  # the east neighbour is always free
-    plain = common.VRN(residual=False)
+    plain = common.VRN(residual=False, mask_walls=False)
     masked = common.build_network(common.VRN(residual=False, mask_walls=True).entry())
     masked.load_state_dict(plain.state_dict())
     walls = common.readout(z[:, 0]) > 0.5
@@ -261,15 +263,15 @@ def test_select_copies_the_last_and_the_nearest_to_mediocre(tiny_run, tmp_path):
                           common.HierarchicalPolicy)
 
 
-def test_eval_only_prints_the_three_hl_figures(tiny_run):
+def test_eval_only_prints_the_hl_figures(tiny_run):
     out, _ = tiny_run
     result = run_script("train_collector.py", "--eval-only", "--checkpoint",
                         str(out / "checkpoint_0001200.pt"), "--eval-episodes", "1")
     assert result.returncode == 0, result.stderr
-    figures = re.findall(r"(its own HL|prior-following HL|velocity tie-break HL) ([0-9.]+)",
-                         result.stdout)
-    assert [name for name, _ in figures] == ["its own HL", "prior-following HL",
-                                             "velocity tie-break HL"]
+    names = ["its own HL", "prior-following HL", "velocity tie-break HL", "untrained VRN",
+             "untrained residual VRN"]
+    figures = re.findall(rf"({'|'.join(names)}) ([0-9.]+)", result.stdout)
+    assert [name for name, _ in figures] == names
     assert all(0 <= float(rate) <= 1 for _, rate in figures)
 
 

@@ -30,10 +30,11 @@ def test_gaussian_log_prob_matches_torch_distributions():
 def test_vrn_readout_picks_the_neighbour_of_each_direction(direction):
     """A hand-made prior crop whose best neighbour lies in `direction`; with a zero correction
     the refined map is the prior and the argmax of the 4 scores is that direction."""
-    vrn = common.VRN()
+    vrn = common.VRN(residual=True)
     torch.nn.init.zeros_(vrn.correction.weight)
     torch.nn.init.zeros_(vrn.correction.bias)
     z = torch.randn(1, 6, common.CROP, common.CROP)
+    z[0, 0] = 0.0  # no walls
     z[0, 1] = -5.0
     c = common.CROP // 2
     di, dj = common.DIRECTIONS[direction]
@@ -45,9 +46,9 @@ def test_vrn_readout_picks_the_neighbour_of_each_direction(direction):
 
 
 def test_vrn_sees_the_prior_relative_to_the_agent_but_keeps_its_values():
-    """The trunk sees the prior relative to the centre (a goal farther away reads alike), the
-    refined map keeps the prior's values (so Q in stage 2 knows the distance)."""
-    vrn = common.VRN()
+    """The residual form: the trunk sees the prior relative to the centre (a goal farther away
+    reads alike), the refined map keeps the prior's values."""
+    vrn = common.VRN(residual=True, mask_walls=False)
     z = torch.randn(3, 6, common.CROP, common.CROP)
     shifted = z.clone()
     shifted[:, 1] -= 17.0
@@ -136,3 +137,23 @@ def test_wrong_or_corrupted_checkpoint_is_a_one_line_error(tiny_dataset, tmp_pat
     with pytest.raises(ValueError, match="not a horible-vrn"):
         torch.save({"weights": 1}, tmp_path / "other.pt")
         common.load_checkpoint(str(tmp_path / "other.pt"))
+
+
+def test_refined_vrn_sees_how_far_the_goal_is():
+    """The default VRN reads the prior relative to the agent's tile, plus v / GRID: a crop shifted
+    by a constant only differs in that distance channel, so its refined values (Q on the scale of
+    discounted returns) can depend on the distance while its features ignore the offset alone."""
+    torch.manual_seed(0)
+    vrn = common.VRN(mask_walls=False)
+    z = torch.randn(3, 6, common.CROP, common.CROP)
+    shifted = z.clone()
+    shifted[:, 1] -= 17.0
+    assert not torch.allclose(vrn.scores(z), vrn.scores(shifted), atol=1e-3)
+    c = common.CROP // 2
+    inputs = []
+    vrn.trunk[0].register_forward_hook(lambda module, args, out: inputs.append(args[0]))
+    vrn(z), vrn(shifted)
+    difference = (inputs[0] - inputs[1]).abs().amax(dim=(0, 2, 3))  # per input channel
+    assert difference[2] == pytest.approx(17.0 / common.GRID, abs=1e-5)  # v / GRID
+    assert torch.all(torch.cat([difference[:2], difference[3:]]) < 1e-5)
+    assert inputs[0][0, 1, c, c] == 0.0  # the prior channel, relative to the centre

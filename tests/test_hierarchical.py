@@ -10,6 +10,7 @@ import torch
 
 import collect_data
 import common
+import horible_stage2
 import plot_options
 from conftest import run_script
 
@@ -157,6 +158,42 @@ def test_bcq_mask_and_target_on_a_hand_made_q_table():
     assert torch.allclose(y_done, torch.tensor([-3.0, -2 + 0.8 * 30, -1.0]))  # no bootstrap
 
 
+class _Segments:
+    """A stand-in for HLData: the arrays monte_carlo_returns reads, and len()."""
+
+    def __init__(self, **arrays):
+        self.__dict__.update({k: np.array(v) for k, v in arrays.items()})
+
+    def __len__(self):
+        return len(self.episodes)
+
+
+def test_monte_carlo_returns_against_a_hand_made_episode_pair():
+    """Two episodes: one reaches the goal (3 segments), one hits the time limit (2 segments)."""
+    segments = _Segments(episodes=[0, 0, 0, 1, 1], rewards=[-5.0, -4.0, -2.0, -6.0, -7.0],
+                         discounts=[0.9, 0.8, 0.5, 0.7, 0.6], dones=[0.0, 0.0, 1.0, 0.0, 0.0])
+    returns, complete = horible_stage2.monte_carlo_returns(segments)
+    g2 = -2.0
+    g1 = -4.0 + 0.8 * g2
+    g0 = -5.0 + 0.9 * g1
+    assert returns == pytest.approx([g0, g1, g2, -6.0 + 0.7 * -7.0, -7.0])
+    assert complete.tolist() == [True, True, True, False, False]
+
+
+def test_stage2_reports_the_held_out_fit_of_q(runs):
+    with open(f"{runs['horible_vrn']}/results.json") as f:
+        results = json.load(f)
+    assert results["q_fit_segments"] > 0 and results["q_fit_r2"] <= 1.0
+    assert os.path.isfile(f"{runs['horible_vrn']}/q_fit.png")
+
+
+def test_a_chain_of_runs_keeps_one_vrn_form(runs, tiny_dataset, tmp_path):
+    result = run_script("horible_stage1.py", "--dataset", tiny_dataset, *TINY, "--vrn-residual",
+                        "--init", f"{runs['hhim']}/checkpoint.pt", "--out", str(tmp_path / "x"))
+    assert result.returncode != 0
+    assert "residual=False, this run has --vrn-residual True" in result.stderr
+
+
 def test_polyak_update():
     online, target = common.VRN(), common.VRN()
     before = [p.clone() for p in target.parameters()]
@@ -187,7 +224,7 @@ def runs(tiny_dataset, tmp_path_factory):
     out["stage1"] = _train("horible_stage1.py", root / "stage1", tiny_dataset)
     stage1 = f"{out['stage1_init']}/checkpoint.pt"
     out["horible_vrn"] = _train("horible_stage2.py", root / "stage2", tiny_dataset,
-                                "--stage1", stage1)
+                                "--stage1", stage1, "--holdout-episodes", "4")
     out["hbcq"] = _train("hbcq.py", root / "hbcq", tiny_dataset, "--stage1", stage1)
     return out
 

@@ -8,6 +8,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import pytest
 
+import common
 import reproduce
 
 
@@ -141,3 +142,29 @@ def test_tiny_end_to_end_run(tiny_dataset, tmp_path):
     assert (results / "table1.png").exists() and (results / "curves.png").exists()
     again = run_script(*command, timeout=600)  # resumes: nothing left to run
     assert "20 jobs, 20 already done, 0 to run" in again.stdout
+
+
+def test_best_policy_is_one_evaluation_chosen_on_setting_1_ties_to_the_later():
+    curve = [{"iteration": 1, "setting_1": 0.5, "setting_2": 0.9, "setting_3": 0.9},
+             {"iteration": 2, "setting_1": 0.7, "setting_2": 0.1, "setting_3": 0.2},
+             {"iteration": 3, "setting_1": 0.7, "setting_2": 0.3, "setting_3": 0.4},
+             {"iteration": 4, "setting_1": 0.6, "setting_2": 1.0, "setting_3": 1.0}]
+    assert common.best_evaluation(curve) == curve[2]  # not the per-column maxima (0.7, 1.0, 1.0)
+
+
+def test_fidelity_figures_against_a_hand_made_table():
+    """Two rows, one column differing: hand-counted cells, deviation and orderings."""
+    rows = list(reproduce.ROWS)
+    paper = {row: [(0.5, 0.0)] * 6 for row in rows}
+    paper["BC"] = [(0.9, 0.0), (0.5, 0.0), (0.52, 0.0), (0.2, 0.0), (0.2, 0.0), (0.2, 0.0)]
+    ours = {("BC", "optimal"): [0.85, 0.7, 0.1], ("BC VRN", "optimal"): [0.6, 0.5, 0.5],
+            ("BC", "mediocre"): [0.2, 0.2, 0.5], ("BC VRN", "mediocre"): [0.5, 0.5, 0.5]}
+    table = {key: {"best": {s: (v, 0.0) for s, v in zip(reproduce.SETTINGS, values)}}
+             for key, values in ours.items()}
+    figures = reproduce.fidelity(table, paper)
+    # |deviations|: BC .05 .2 .42 0 0 .3; BC VRN .1 0 0 0 0 0 -> 9 of 12 within 0.10
+    assert figures["cells"] == 12 and figures["within_0.10"] == 9
+    assert figures["mean_absolute_deviation"] == pytest.approx(1.07 / 12)
+    # pairs with paper gap > 0.05: optimal 1 (BC > VRN: ours too), mediocre 1-3 (BC < VRN:
+    # ours 0.2 < 0.5 twice, 0.5 = 0.5 a tie); optimal 2 and 3 gaps are 0 and 0.02
+    assert figures["pairs"] == 4 and figures["orderings"] == pytest.approx(3 / 4)
