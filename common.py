@@ -1262,9 +1262,10 @@ class BCQArgs(VRNArgs):
     """Polyak rate of the target network, every step (Alg. 2, l. 17)"""
     threshold: float = BCQ_THRESHOLD
     """tau_BCQ of Eq. (11): o is allowed where omega(o | z) / max omega >= this"""
-    kappa: float = 1.0
+    kappa: float = VALUE_SCALE
     """kappa of the Huber loss l_kappa of Eq. (13): quadratic for TD errors below it, linear
-    above"""
+    above; the VRN's value unit (returns are -1 per step), calibrated on the held-out fit of Q
+    (README)"""
 
 
 def seed_everything(seed: int) -> None:
