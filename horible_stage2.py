@@ -56,6 +56,18 @@ def monte_carlo_returns(segments: common.HLData) -> tuple[np.ndarray, np.ndarray
     return returns, complete
 
 
+def holdout_split(segments: common.HLData, episodes_out: int) -> tuple[np.ndarray, np.ndarray]:
+    """(training segments, held-out segments): all segments of `episodes_out` episodes (a fixed
+    random subset, seeded by EVAL_SEED) are held out."""
+    episodes = np.unique(segments.episodes)
+    if episodes_out >= len(episodes):
+        common.exit_with_error(f"--holdout-episodes {episodes_out}: the dataset has only "
+                               f"{len(episodes)} episodes")
+    held_out = np.isin(segments.episodes, np.random.default_rng(common.EVAL_SEED).choice(
+        episodes, size=episodes_out, replace=False))
+    return np.flatnonzero(~held_out), np.flatnonzero(held_out)
+
+
 def q_fit(q: common.VRN, segments: common.HLData, index: np.ndarray, returns: np.ndarray,
           device) -> tuple[float, np.ndarray]:
     """R² of Q(z^I_h, o_h) (o_h: the collector's HL action) against the returns of `index`, and
@@ -100,15 +112,9 @@ def main(args: Args) -> None:
     q = common.build_network(entry["hl"]).to(device).train()  # Alg. 2, l. 12: phi <- phi^D
     target = copy.deepcopy(q).requires_grad_(False)  # phi_target <- phi^D
     segments = common.hl_dataset(common.load_dataset_or_exit(args.dataset), args.gamma)
-    episodes = np.unique(segments.episodes)
-    if args.holdout_episodes >= len(episodes):
-        common.exit_with_error(f"--holdout-episodes {args.holdout_episodes}: the dataset has only "
-                               f"{len(episodes)} episodes")
-    held_out = np.isin(segments.episodes, np.random.default_rng(common.EVAL_SEED).choice(
-        episodes, size=args.holdout_episodes, replace=False))
-    train_index = np.flatnonzero(~held_out)
+    train_index, held_out = holdout_split(segments, args.holdout_episodes)
     returns, complete = monte_carlo_returns(segments)
-    fit_index = np.flatnonzero(held_out & complete)
+    fit_index = held_out[complete[held_out]]
     posteriors = torch.as_tensor(common.segment_posteriors(  # Alg. 2, l. 13: Eq. (4), Theta^D
         omega, ll, segments, np.arange(len(segments)), desc="posteriors p(o | D)"), device=device)
 
