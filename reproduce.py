@@ -83,16 +83,16 @@ class Job:
 
 
 def build_jobs(args: Args) -> list[Job]:
-    """The job graph: datasets, HHIM inits (2500 iterations), then every row, seed and dataset."""
+    """The job graph: datasets, then seed by seed and dataset by dataset the HHIM init (2500
+    iterations) and every row."""
     seeds, iterations, eval_divisor, eval_episodes = PRESETS[args.preset]
     seeds = args.seeds or seeds
     runs = os.path.join(args.results, "runs")
-    jobs = []
-    for dataset in DATASETS:
-        path = os.path.join(args.data_dir, f"{dataset}.npz")
-        jobs.append(Job(f"data-{dataset}", [sys.executable, "collect_data.py", "--quality", dataset,
-                                            "--out", path], path))
-        for seed in range(seeds):
+    paths = {dataset: os.path.join(args.data_dir, f"{dataset}.npz") for dataset in DATASETS}
+    jobs = [Job(f"data-{dataset}", [sys.executable, "collect_data.py", "--quality", dataset,
+                                    "--out", path], path) for dataset, path in paths.items()]
+    for seed in range(seeds):
+        for dataset, path in paths.items():
             def train(name, script, kind, needs=None):
                 out = os.path.join(runs, f"{name}-{dataset}-s{seed}")
                 command = [sys.executable, *script]
@@ -124,9 +124,11 @@ def run_job(job: Job) -> tuple[str, int, float]:
     return job.name, code, time.time() - start
 
 
-def execute(jobs: list[Job], submit, poll_seconds: float = 0.5) -> dict:
-    """Run the job graph: submit every job whose needs are done; a failed job's dependants are
-    skipped. `submit(job)` returns a future. Returns {name: "done" | "failed" | "skipped"}."""
+def execute(jobs: list[Job], submit, poll_seconds: float = 0.5, slots: int | None = None) -> dict:
+    """Run the job graph: submit the jobs whose needs are done, in the order of `jobs`, at most
+    `slots` at a time (None: all at once), so that with local workers a seed's chain (HHIM init,
+    stage 1 w init, stage 2, HBCQ) finishes before the next seed starts; a failed job's dependants
+    are skipped. `submit(job)` returns a future. Returns {name: "done" | "failed" | "skipped"}."""
     status = {job.name: "done" for job in jobs if os.path.exists(job.done_file)}
     pending = [job for job in jobs if job.name not in status]
     running: dict = {}
@@ -137,7 +139,8 @@ def execute(jobs: list[Job], submit, poll_seconds: float = 0.5) -> dict:
                 status[job.name] = "skipped"
                 pending.remove(job)
                 print(f"skipped {job.name} (a job it needs failed)", flush=True)
-            elif all(status.get(need) == "done" for need in job.needs):
+            elif (all(status.get(need) == "done" for need in job.needs)
+                  and (slots is None or len(running) < slots)):
                 running[job.name] = (job, submit(job))
                 pending.remove(job)
         for name, (job, future) in list(running.items()):
@@ -336,7 +339,7 @@ def main(args: Args) -> None:
         else:
             from concurrent.futures import ThreadPoolExecutor  # each job is its own process
             with ThreadPoolExecutor(args.workers) as pool:
-                status = execute(jobs, lambda job: pool.submit(run_job, job))
+                status = execute(jobs, lambda job: pool.submit(run_job, job), slots=args.workers)
         failed = [name for name, s in status.items() if s != "done"]
         if failed:
             print(f"{len(failed)} jobs did not finish: {', '.join(failed)}")

@@ -44,6 +44,26 @@ def test_job_graph_dependencies():
     assert jobs["data-optimal"].done_file == os.path.join("D", "optimal.npz")
 
 
+def test_slots_dispatch_in_list_order_so_a_chain_finishes_first(tmp_path):
+    """One slot: d (needs a) runs before c, which comes after it in the list; with every ready
+    job queued at once (no slots), c would be queued before d was ready."""
+    log = tmp_path / "order.txt"
+    jobs = [_job(tmp_path, "a", log=log), _job(tmp_path, "b", log=log),
+            _job(tmp_path, "d", needs=["a"], log=log), _job(tmp_path, "c", log=log)]
+    with ThreadPoolExecutor(1) as pool:
+        status = reproduce.execute(jobs, lambda job: pool.submit(reproduce.run_job, job), 0.05,
+                                   slots=1)
+    assert set(status.values()) == {"done"}
+    assert log.read_text().split() == ["a", "b", "d", "c"]
+
+
+def test_jobs_go_seed_by_seed():
+    names = [job.name for job in reproduce.build_jobs(
+        reproduce.Args(preset="quick", seeds=2, results="R", data_dir="D"))]
+    assert names[:2] == ["data-optimal", "data-mediocre"]
+    assert names.index("hbcq-mediocre-s0") < names.index("hhim_init-optimal-s1")
+
+
 def test_order_resume_and_a_failing_job(tmp_path):
     log = tmp_path / "order.txt"
     jobs = [_job(tmp_path, "a", log=log), _job(tmp_path, "b", needs=["a"], log=log),
