@@ -1020,10 +1020,13 @@ def hierarchical_entry_or_exit(path: str, algorithms, args, flag: str) -> dict:
     return entry
 
 
-def stage1_entry_or_exit(args) -> dict:
-    """The policy entry of the horible_stage1.py checkpoint `--stage1` (of stage 2 and HBCQ)."""
+def stage1_entry_or_exit(args, uses_hl: bool = True) -> dict:
+    """The policy entry of the horible_stage1.py checkpoint `--stage1` (of stage 2 and HBCQ); a
+    run that takes only its LL (`uses_hl=False`) may have the other VRN form."""
     if args.stage1 is None:
         exit_with_error("--stage1 PATH (a horible_stage1.py checkpoint) is required")
+    if not uses_hl:
+        return load_checkpoint_or_exit(args.stage1, {"stage1", "stage1_init"})["policy"]
     return hierarchical_entry_or_exit(args.stage1, {"stage1", "stage1_init"}, args, "--stage1")
 
 

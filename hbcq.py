@@ -36,7 +36,7 @@ def main(args: Args) -> None:
     if args.eval_only:
         return common.eval_only(args, {ALGORITHM})
     run = common.Run(ALGORITHM, args)
-    entry = common.stage1_entry_or_exit(args)
+    entry = common.stage1_entry_or_exit(args, uses_hl=args.init_from_stage1)
     common.seed_everything(args.seed)
     device = common.train_device(args)
     ll = common.build_network(entry["ll"]).to(device).requires_grad_(False)

@@ -192,6 +192,13 @@ def test_a_chain_of_runs_keeps_one_vrn_form(runs, tiny_dataset, tmp_path):
                         "--init", f"{runs['hhim']}/checkpoint.pt", "--out", str(tmp_path / "x"))
     assert result.returncode != 0
     assert "residual=False, this run has --vrn-residual True" in result.stderr
+    stage1 = f"{runs['stage1_init']}/checkpoint.pt"  # HBCQ takes only its LL, unless it inits Q
+    refused = run_script("hbcq.py", "--dataset", tiny_dataset, *TINY, "--vrn-residual",
+                         "--init-from-stage1", "--stage1", stage1, "--out", str(tmp_path / "y"))
+    assert refused.returncode != 0 and "give every run of a chain the same" in refused.stderr
+    _train("hbcq.py", tmp_path / "z", tiny_dataset, "--vrn-residual", "--stage1", stage1)
+    assert common.load_checkpoint(str(tmp_path / "z" / "checkpoint.pt"))["policy"]["hl"]["spec"][
+        "residual"]
 
 
 def test_polyak_update():
