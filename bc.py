@@ -43,7 +43,8 @@ def main(args: Args) -> None:
     features = common.ll_features(observations, data["goals"], maps, episodes)
     actions = torch.as_tensor(data["actions"])
 
-    net = (common.GaussianMLP() if args.arch == "mlp" else common.BCVRN(residual=args.vrn_residual)).to(device)
+    net = common.GaussianMLP() if args.arch == "mlp" else common.BCVRN(residual=args.vrn_residual)
+    net = net.to(device)
     optimizer = torch.optim.Adam(net.parameters(), lr=args.learning_rate)
     rng = np.random.default_rng(args.seed)
 

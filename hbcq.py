@@ -40,8 +40,8 @@ def main(args: Args) -> None:
     common.seed_everything(args.seed)
     device = common.train_device(args)
     ll = common.build_network(entry["ll"]).to(device).requires_grad_(False)
-    q = common.build_network(entry["hl"]) if args.init_from_stage1 else common.VRN(residual=args.vrn_residual)
-    q = q.to(device).train()
+    q = (common.build_network(entry["hl"]) if args.init_from_stage1
+         else common.VRN(residual=args.vrn_residual)).to(device).train()
     target = copy.deepcopy(q).requires_grad_(False)
     imitation = common.VRN(residual=args.vrn_residual).to(device)
     segments = common.hl_dataset(common.load_dataset_or_exit(args.dataset), args.gamma)

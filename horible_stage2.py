@@ -112,9 +112,10 @@ def main(args: Args) -> None:
     q = common.build_network(entry["hl"]).to(device).train()  # Alg. 2, l. 12: phi <- phi^D
     target = copy.deepcopy(q).requires_grad_(False)  # phi_target <- phi^D
     segments = common.hl_dataset(common.load_dataset_or_exit(args.dataset), args.gamma)
-    train_index, held_out = holdout_split(segments, args.holdout_episodes)
-    returns, complete = monte_carlo_returns(segments)
-    fit_index = held_out[complete[held_out]]
+    train_index, fit_index = holdout_split(segments, args.holdout_episodes)
+    if len(fit_index):  # the R² diagnostic: the held-out segments with a complete return
+        returns, complete = monte_carlo_returns(segments)
+        fit_index = fit_index[complete[fit_index]]
     posteriors = torch.as_tensor(common.segment_posteriors(  # Alg. 2, l. 13: Eq. (4), Theta^D
         omega, ll, segments, np.arange(len(segments)), desc="posteriors p(o | D)"), device=device)
 

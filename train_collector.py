@@ -610,13 +610,13 @@ def evaluate_setting1(policy_entry: dict, episodes_per_layout: int, seed: int,
     """Success on setting 1 over the checkpoint's LL with its own HL ("own"), the prior-following
     HL ("prior"), `velocity_tie_break_hl` ("tie-break"), or an untrained learner's VRN
     ("untrained" of the default form, "untrained residual"); deterministic actions."""
-    policy = common.policy_from_entry(policy_entry)
     if hl.startswith("untrained"):
         torch.manual_seed(seed)
-        untrained = common.hierarchical_policy(common.VRN(residual=hl.endswith("residual")),
-                                               common.build_network(policy_entry["ll"]))
-        policy = common.HierarchicalPolicy(untrained.choose_options, policy.low_level)
-    elif hl != "own":
+        policy = common.hierarchical_policy(common.VRN(residual=hl.endswith("residual")),
+                                            common.build_network(policy_entry["ll"]))
+    else:
+        policy = common.policy_from_entry(policy_entry)
+    if hl in ("prior", "tie-break"):
         choose = collect_data.PriorFollowingHL(0.0, seed) if hl == "prior" else velocity_tie_break_hl
         policy = common.HierarchicalPolicy(choose, policy.low_level)
     return common.evaluate(policy, common.evaluation_episodes(1, episodes_per_layout, seed), seed)
