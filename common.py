@@ -1022,11 +1022,11 @@ def hierarchical_entry_or_exit(path: str, algorithms, args, flag: str) -> dict:
 
 def stage1_entry_or_exit(args, uses_hl: bool = True) -> dict:
     """The policy entry of the horible_stage1.py checkpoint `--stage1` (of stage 2 and HBCQ); a
-    run that takes only its LL (`uses_hl=False`) may have the other VRN form."""
+    run that takes only its LL (`uses_hl=False`) may have the other VRN form, or be an hhim.py one."""
     if args.stage1 is None:
         exit_with_error("--stage1 PATH (a horible_stage1.py checkpoint) is required")
     if not uses_hl:
-        return load_checkpoint_or_exit(args.stage1, {"stage1", "stage1_init"})["policy"]
+        return load_checkpoint_or_exit(args.stage1, {"stage1", "stage1_init", "hhim"})["policy"]
     return hierarchical_entry_or_exit(args.stage1, {"stage1", "stage1_init"}, args, "--stage1")
 
 
@@ -1254,7 +1254,8 @@ class BCQArgs(VRNArgs):
                               "tau": UNIT_OPEN_LOW, "threshold": UNIT, "kappa": POSITIVE}
 
     stage1: str | None = None
-    """a horible_stage1.py checkpoint (stage1/stage1_init): its LL pi; stage 2 also uses its HL"""
+    """a horible_stage1.py checkpoint (stage1/stage1_init): its LL pi; stage 2 also uses its HL
+    (hbcq.py without --init-from-stage1 also takes an hhim.py checkpoint's LL, an ablation)"""
     batch_size: int = 64
     """HL segments per gradient step"""
     learning_rate: float = 3e-4

@@ -23,9 +23,10 @@ from conftest import ROOT, run_script
 
 sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
 import bench  # noqa: E402
+import row_ablations  # noqa: E402
 
 MODULES = [bc, td3_bc, hhim, horible_stage1, horible_stage2, hbcq, collect_data, plot_options,
-           reproduce, export_minari, bench, train_collector]
+           reproduce, export_minari, bench, train_collector, row_ablations]
 
 
 def _refused(call, capsys) -> str:
