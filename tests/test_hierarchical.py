@@ -287,6 +287,16 @@ def test_hbcq_learns_its_own_imitation_model_and_keeps_the_stage1_ll(runs):
     assert (_weights(policy["hl"]) - _weights(stage1["hl"])).abs().max() > 0.05  # Q from scratch
 
 
+def test_hbcq_takes_an_hhim_ll_only_when_it_learns_q_from_scratch(runs, tiny_dataset, tmp_path):
+    hhim_checkpoint = f"{runs['hhim']}/checkpoint.pt"
+    refused = run_script("hbcq.py", "--dataset", tiny_dataset, *TINY, "--init-from-stage1",
+                         "--stage1", hhim_checkpoint, "--out", str(tmp_path / "x"))
+    assert refused.returncode == 2 and "'hhim' checkpoint" in refused.stderr
+    _train("hbcq.py", tmp_path / "y", tiny_dataset, "--stage1", hhim_checkpoint)
+    policy = _checkpoint(str(tmp_path / "y"))["policy"]
+    assert torch.equal(_weights(policy["ll"]), _weights(_checkpoint(runs["hhim"])["policy"]["ll"]))
+
+
 def test_reloaded_policy_acts(runs):
     """The checkpoint that no --eval-only test below reloads."""
     policy = common.load_policy(f"{runs['stage1']}/checkpoint.pt")
