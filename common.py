@@ -314,10 +314,14 @@ def evaluate(policy: Policy, episodes: list, seed: int) -> dict:
             "successes": result.successes.tolist(), "lengths": result.lengths.tolist()}
 
 
+def setting_episodes(setting: int, per_layout: int, seed: int) -> tuple[list, int]:
+    """What `evaluate_settings(..., seed)` runs for one setting: its episodes and the reset seed."""
+    return evaluation_episodes(setting, per_layout, seed), seed + 1000 * setting
+
+
 def evaluate_settings(policy: Policy, per_layout: int, seed: int) -> dict:
     """{setting: evaluate(...)} for the three settings, `per_layout` episodes per layout."""
-    return {s: evaluate(policy, evaluation_episodes(s, per_layout, seed), seed + 1000 * s)
-            for s in (1, 2, 3)}
+    return {s: evaluate(policy, *setting_episodes(s, per_layout, seed)) for s in (1, 2, 3)}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -1204,7 +1208,12 @@ def best_permutation_accuracy(predicted: np.ndarray, target: np.ndarray) -> tupl
 # What every training script shares: arguments, seeding, evaluation bookkeeping, outputs
 # ----------------------------------------------------------------------------------------------
 
-EVAL_SEED = 10**6  # evaluation episodes are seeded apart from training: EVAL_SEED + 1000 * seed
+EVAL_SEED = 10**6  # evaluation episodes are seeded apart from training: see eval_seed
+
+
+def eval_seed(seed: int) -> int:
+    """The evaluation seed of a run with --seed `seed` (evaluate_settings' `seed`)."""
+    return EVAL_SEED + 1000 * seed
 
 
 @dataclass
@@ -1287,7 +1296,7 @@ def train_device(args: TrainArgs) -> torch.device:
 
 def eval_policy_settings(policy: Policy, args: TrainArgs) -> dict:
     """{setting: success rate} of deterministic `policy` in settings 1-3 (Sect. 5.4)."""
-    results = evaluate_settings(policy, args.eval_episodes, EVAL_SEED + 1000 * args.seed)
+    results = evaluate_settings(policy, args.eval_episodes, eval_seed(args.seed))
     return {s: r["success_rate"] for s, r in results.items()}
 
 

@@ -647,7 +647,7 @@ def save_checkpoint(collector: Collector, out: str, history: list, timing: dict)
     common.save_checkpoint(path, ALGORITHM, args, collector.policy_entry(),
                            env_steps=collector.env_steps)
     result = evaluate_setting1(collector.policy_entry(), args.eval_episodes,
-                               common.EVAL_SEED + 1000 * args.seed)
+                               common.eval_seed(args.seed))
     history.append({
         "env_steps": collector.env_steps, "checkpoint": os.path.basename(path),
         "success_setting_1": result["success_rate"], "mean_length": result["mean_length"],
@@ -675,7 +675,7 @@ def eval_only(args: Args) -> None:
     entry = common.load_checkpoint_or_exit(args.checkpoint)["policy"]
     if entry["kind"] != "hierarchical":
         common.exit_with_error(f"{args.checkpoint}: not a hierarchical checkpoint")
-    seed = common.EVAL_SEED + 1000 * args.seed
+    seed = common.eval_seed(args.seed)
     names = {"own": "its own HL", "prior": "prior-following HL",
              "tie-break": "velocity tie-break HL", "untrained": "untrained VRN",
              "untrained residual": "untrained residual VRN"}
@@ -703,8 +703,7 @@ def select(args: Args) -> None:
         target = os.path.join(args.collectors_dir, f"{quality}.pt")
         shutil.copyfile(os.path.join(args.select, point["checkpoint"]), target)
         policy = common.load_policy(target)
-        rates = common.evaluate_settings(policy, args.eval_episodes,
-                                         common.EVAL_SEED + 1000 * args.seed)
+        rates = common.evaluate_settings(policy, args.eval_episodes, common.eval_seed(args.seed))
         summary[quality] = {"source": point["checkpoint"], "env_steps": point["env_steps"],
                             "sha256": collect_data.sha256(target),
                             "success_during_training": point["success_setting_1"],

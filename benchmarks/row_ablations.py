@@ -2,8 +2,8 @@
 
 Each test evaluates a trained checkpoint twice on the same setting-1 episodes (Table 1's episodes
 for the run's seed: the same start and goal tiles, the same reset seeds): once as Table 1 does (the
-run's last evaluation), once with one thing taken away. The two
-success rates are paired, so their difference is the effect of what was taken away.
+run's last evaluation), once with one thing taken away. The two success rates are paired, so
+their difference is the effect of what was taken away.
 
 - `empty-maze`: the same start and goal tiles with the inner walls removed (the outer ring stays).
   What remains is the continuous control of reaching a tile some 10-30 tiles away under momentum.
@@ -70,8 +70,8 @@ def map_only_hl(policy: common.Policy) -> common.Policy:
 def main(args: Args) -> None:
     if args.out:
         common.check_writable(args.out, "--out")
-    base = common.EVAL_SEED + 1000 * args.seed  # as common.eval_policy_settings
-    episodes, reset_seed = common.evaluation_episodes(1, args.eval_episodes, base), base + 1000
+    episodes, reset_seed = common.setting_episodes(1, args.eval_episodes,
+                                                   common.eval_seed(args.seed))
     figures = []
     for path in args.checkpoints:
         checkpoint = common.load_checkpoint_or_exit(path)

@@ -44,13 +44,12 @@ def test_map_only_hl_refuses_a_flat_policy(capsys):
 
 def test_an_hl_that_reads_only_the_map_is_unchanged_and_the_empty_maze_is_driveable():
     expert = collect_data.expert("optimal", seed=0)  # HL: the prior crop only (channel 1)
-    base = common.EVAL_SEED
-    episodes = common.evaluation_episodes(1, 1, base)
-    as_in_table = common.rollout(expert, episodes, base + 1000)
-    map_only = common.rollout(row_ablations.map_only_hl(expert), episodes, base + 1000)
+    episodes, reset_seed = common.setting_episodes(1, 1, common.eval_seed(0))
+    as_in_table = common.rollout(expert, episodes, reset_seed)
+    map_only = common.rollout(row_ablations.map_only_hl(expert), episodes, reset_seed)
     assert as_in_table.success_rate > 0.5
     assert np.array_equal(as_in_table.lengths, map_only.lengths)
-    empty = common.rollout(expert, row_ablations.empty_maze_episodes(episodes), base + 1000)
+    empty = common.rollout(expert, row_ablations.empty_maze_episodes(episodes), reset_seed)
     assert empty.success_rate > 0.5  # the expert's staircase paths there are slow, some time out
     assert not np.array_equal(empty.lengths, as_in_table.lengths)
 
