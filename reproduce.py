@@ -3,7 +3,8 @@
 Each (algorithm, dataset, seed) run is an independent job with its own folder under
 RESULTS/runs/; a job is done when its results.json exists, so an interrupted run resumes where it
 stopped, and a failed job is reported without stopping the others (only the jobs that need it are
-skipped); a job that is not done starts with --overwrite, replacing what a failed attempt left.
+skipped; the table is still written, and the command then exits with status 1); a job that is
+not done starts with --overwrite, replacing what a failed attempt left.
 Jobs run in local processes (`--workers`), or on a Dask cluster (`--dask ADDRESS`,
 `pip install -e ".[cluster]"`; the results folder must then be on a filesystem the workers share).
 
@@ -243,10 +244,10 @@ def write_report(args: Args, seconds: float) -> str:
                if args.table_only else f"python reproduce.py --preset {args.preset}"
                + (f" --seeds {args.seeds}" if args.seeds else ""))
     run_minutes = sum(v["wall_time_s"] for v in table.values()) / 60
-    text = [f"# Table 1, reproduced\n\nCommand: `{command}`; {'/'.join(map(str, seeds))} seeds "
-            f"per row; wall time of this invocation {seconds / 60:.1f} min, sum of the training "
-            f"runs' wall times {run_minutes:.1f} min; machine: {os.cpu_count()} CPU cores, no GPU "
-            f"used. Cells: mean +- standard error over seeds of the success rate (12 layouts x "
+    text = [f"# Table 1, reproduced\n\nCommand: `{command}`; {'/'.join(map(str, seeds))} "
+            f"seed{'s' if seeds != [1] else ''} per row; wall time of this invocation "
+            f"{seconds / 60:.1f} min, sum of the training runs' wall times {run_minutes:.1f} min; "
+            f"machine: {os.cpu_count()} CPU cores, no GPU used. Cells: mean +- standard error over seeds of the success rate (12 layouts x "
             f"--eval-episodes per setting and seed: 120 for the paper preset, 60 for quick); "
             f"[the paper's value]. A run's best policy is its evaluation with the highest "
             f"setting-1 success (ties to the later one), with all three settings of that one "
@@ -344,6 +345,9 @@ def main(args: Args) -> None:
         if failed:
             print(f"{len(failed)} jobs did not finish: {', '.join(failed)}")
     print(write_report(args, time.time() - start))
+    if not args.table_only and failed:
+        sys.exit(f"error: {len(failed)} of {len(jobs)} jobs did not finish; the table lacks them "
+                 "(run the same command again to retry them)")
 
 
 if __name__ == "__main__":

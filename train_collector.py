@@ -168,6 +168,9 @@ class Args:
     """SAC gradient steps per lockstep step of the envs"""
     ll_learning_ends: int = 300_000
     """env steps after which the LL stops learning and the HL trains over a fixed LL (0 = never)"""
+    ll_mean_when_fixed: bool = False
+    """once the LL stops learning, it acts by tanh(mean), as in evaluation and collection, so that
+    the HL learns the MDP it is deployed in (otherwise it keeps sampling)"""
     target_entropy: float = -2.0
     """SAC's entropy target (the action has 2 dimensions)"""
 
@@ -495,7 +498,10 @@ class Collector:
             actions = self.rng.uniform(-1, 1, size=(len(self.envs), 2)).astype(np.float32)
         else:
             with torch.no_grad():
-                actions = self.sac.actor.sample(torch.as_tensor(features, device=self.device))[0]
+                inputs = torch.as_tensor(features, device=self.device)
+                actions = (self.sac.actor.mean_action(inputs)
+                           if self.args.ll_mean_when_fixed and not self.ll_learning()
+                           else self.sac.actor.sample(inputs)[0])
             actions = actions.cpu().numpy()
         next_states = self.states.copy()
         terminated = np.zeros(len(self.envs), dtype=bool)
@@ -550,10 +556,12 @@ class Collector:
         self.hl_gradient_steps += 1
         return {"losses/hl_td": loss.item(), "losses/hl_q": q.mean().item()}
 
+    def ll_learning(self) -> bool:
+        return self.args.ll_learning_ends == 0 or self.env_steps < self.args.ll_learning_ends
+
     def update(self) -> dict:
         logs = {}
-        if self.env_steps >= self.args.ll_learning_starts and (
-                self.args.ll_learning_ends == 0 or self.env_steps < self.args.ll_learning_ends):
+        if self.env_steps >= self.args.ll_learning_starts and self.ll_learning():
             for _ in range(self.args.ll_updates):
                 logs = self.sac.update(self.tensors(self.ll_replay.sample(
                     self.rng, self.args.ll_batch_size)))

@@ -205,6 +205,21 @@ def test_hl_learning_rate_decays_linearly_from_the_hl_start_to_the_end():
         assert decaying.hl_learning_rate() == pytest.approx(expected)
 
 
+def test_ll_acts_by_its_mean_once_fixed_with_ll_mean_when_fixed():
+    """--ll-mean-when-fixed: SAC's samples while the LL learns, tanh(mean) once it is fixed."""
+    argv = ["--num-envs", "4", "--ll-learning-starts", "0", "--ll-learning-ends", "100",
+            "--ll-mean-when-fixed"]
+    collector = tc.Collector(common.cli(tc.Args, argv), torch.device("cpu"))
+    collector.start_episodes()
+    for steps, by_mean in ((40, False), (200, True)):
+        collector.env_steps = steps
+        collector.step()
+        stored = {k: v[collector.ll_replay.size - 4:collector.ll_replay.size]
+                  for k, v in collector.ll_replay.data.items()}
+        with torch.no_grad():
+            mean = collector.sac.actor.mean_action(torch.as_tensor(stored["features"])).numpy()
+        assert np.allclose(stored["actions"], mean, atol=1e-6) == by_mean
+
 TINY = ["--total-steps", "1200", "--checkpoint-every", "600", "--num-envs", "4",
         "--eval-episodes", "1", "--ll-learning-starts", "200", "--hl-learning-starts", "400",
         "--hl-batch-size", "8", "--ll-batch-size", "16", "--hl-update-every", "1"]

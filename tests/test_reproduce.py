@@ -188,3 +188,17 @@ def test_fidelity_figures_against_a_hand_made_table():
     # pairs with paper gap > 0.05: optimal 1 (BC > VRN: ours too), mediocre 1-3 (BC < VRN:
     # ours 0.2 < 0.5 twice, 0.5 = 0.5 a tie); optimal 2 and 3 gaps are 0 and 0.02
     assert figures["pairs"] == 4 and figures["orderings"] == pytest.approx(3 / 4)
+
+
+def test_a_failed_job_still_writes_the_table_then_exits_1(tmp_path, monkeypatch, capsys):
+    runs = tmp_path / "runs"
+    _fake_run(runs, "bc", "optimal", 0, [0.5] * 3, [0.5] * 3)  # a finished job: not run again
+    finished = reproduce.Job("bc-optimal-s0", [sys.executable, "-c", "raise SystemExit(3)"],
+                             str(runs / "bc-optimal-s0" / "results.json"), [])
+    jobs = [finished, _job(tmp_path, "bad", code=1, log=tmp_path / "log.txt")]
+    monkeypatch.setattr(reproduce, "build_jobs", lambda args: jobs)
+    with pytest.raises(SystemExit) as exit_info:
+        reproduce.main(reproduce.Args(results=str(tmp_path), data_dir=str(tmp_path), workers=1))
+    assert "1 of 2 jobs did not finish" in str(exit_info.value)
+    assert "1 jobs did not finish: bad" in capsys.readouterr().out
+    assert "1 seed per row" in (tmp_path / "table1.md").read_text()

@@ -1,0 +1,55 @@
+"""benchmarks/collector_failures.py: the failure kinds on hand-made tile paths, and the HL weight
+average against a hand computation."""
+
+import os
+import sys
+
+import numpy as np
+import torch
+
+import common
+from conftest import ROOT
+
+sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
+import collector_failures  # noqa: E402
+
+
+def _path(*legs):
+    """Tiles (T, 2) that stay on each (tile, steps) leg for `steps` steps."""
+    return np.concatenate([np.tile(tile, (steps, 1)) for tile, steps in legs])
+
+
+def test_failure_kinds_on_hand_made_paths():
+    goal = (10, 10)
+    loop = _path(((5, 5), 100), ((5, 6), 150), ((5, 5), 150), ((5, 6), 100))
+    assert collector_failures.failure_kind(loop, goal) == "loop"
+    late = _path(*(((k, 3), 25) for k in range(3, 23)))  # 20 tiles, nearest to the goal at the end
+    assert collector_failures.failure_kind(late[:470], (22, 3)) == "late"
+    wander = _path(*(((9, 10), 50),), *(((k, 1), 30) for k in range(1, 16)))  # next to goal, leaves
+    assert collector_failures.failure_kind(wander, goal) == "wander"
+
+
+def test_averaged_entry_means_the_hl_weights_and_keeps_the_last_ll():
+    torch.manual_seed(0)
+    hls = [common.VRN(), common.VRN()]
+    lls = [common.SquashedGaussianMLP(), common.SquashedGaussianMLP()]
+    entries = [common.hierarchical_entry(hl, ll) for hl, ll in zip(hls, lls)]
+    averaged = collector_failures.averaged_entry(entries)
+    for name, weight in averaged["hl"]["state_dict"].items():
+        expected = (hls[0].state_dict()[name] + hls[1].state_dict()[name]) / 2
+        assert torch.allclose(weight, expected)
+    assert averaged["ll"] is entries[1]["ll"]
+    common.policy_from_entry(averaged)  # it builds into a policy
+
+
+def test_main_counts_every_failure_once(tmp_path, capsys):
+    torch.manual_seed(0)
+    path = str(tmp_path / "checkpoint.pt")
+    args = collector_failures.Args(checkpoints=(path,), eval_episodes=1, seeds=(0,))
+    common.save_checkpoint(path, "collector", args, common.hierarchical_entry(
+        common.VRN(), common.SquashedGaussianMLP()))
+    collector_failures.main(args)
+    line = capsys.readouterr().out.splitlines()[1]
+    success = float(line.split("success ")[1].split()[0])
+    counts = [int(line.split(f"{kind} ")[1].split(",")[0]) for kind in collector_failures.KINDS]
+    assert sum(counts) == round(12 * (1 - success)) and success < 1  # an untrained HL fails
