@@ -247,8 +247,9 @@ def write_report(args: Args, seconds: float) -> str:
     text = [f"# Table 1, reproduced\n\nCommand: `{command}`; {'/'.join(map(str, seeds))} "
             f"seed{'s' if seeds != [1] else ''} per row; wall time of this invocation "
             f"{seconds / 60:.1f} min, sum of the training runs' wall times {run_minutes:.1f} min; "
-            f"machine: {os.cpu_count()} CPU cores, no GPU used. Cells: mean +- standard error over seeds of the success rate (12 layouts x "
-            f"--eval-episodes per setting and seed: 120 for the paper preset, 60 for quick); "
+            f"machine: {os.cpu_count()} CPU cores, no GPU used. Cells: mean +- standard error "
+            f"over seeds of the success rate (12 layouts x --eval-episodes per setting and seed: "
+            f"120 for the paper preset, 60 for quick); "
             f"[the paper's value]. A run's best policy is its evaluation with the highest "
             f"setting-1 success (ties to the later one), with all three settings of that one "
             f"evaluation; its last policy is its final evaluation.\n"]

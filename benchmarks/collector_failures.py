@@ -55,12 +55,12 @@ def averaged_entry(entries: list) -> dict:
     return {**entries[-1], "hl": {**entries[-1]["hl"], "state_dict": hl.state_dict()}}
 
 
-def failure_kind(tiles: np.ndarray, goal) -> str:
-    """`loop`, `late` or `wander` for the tile sequence (T, 2) of a failed episode."""
+def failure_kind(tiles: np.ndarray, distance: np.ndarray) -> str:
+    """`loop`, `late` or `wander` for the tile sequence (T, 2) of a failed episode and its
+    Manhattan distance (T,) to the goal tile."""
     last = {tuple(tile) for tile in tiles[-LOOP_WINDOW:]}
     if len(last) <= LOOP_TILES:
         return "loop"
-    distance = np.abs(tiles - np.asarray(goal)).sum(axis=1)
     return "late" if distance.argmin() >= LATE_STEP else "wander"
 
 
@@ -70,11 +70,11 @@ def failures(policy: common.Policy, per_layout: int, seed: int) -> dict:
     result = common.rollout(policy, episodes, seed, record=True)
     counts = dict.fromkeys(KINDS, 0) | {"next to goal": 0}
     for k in np.flatnonzero(~result.successes):
-        goal = episodes[k][2]
         tiles = common.tiles_of(result.transitions["observations"][k][:, :2])
-        kind = failure_kind(tiles, goal)
+        distance = np.abs(tiles - np.asarray(episodes[k][2])).sum(axis=1)
+        kind = failure_kind(tiles, distance)
         counts[kind] += 1
-        if kind == "wander" and (np.abs(tiles - np.asarray(goal)).sum(axis=1) == 1).any():
+        if kind == "wander" and (distance == 1).any():
             counts["next to goal"] += 1
     return {"episodes": len(episodes), "success_rate": result.success_rate, **counts}
 

@@ -220,6 +220,7 @@ def test_ll_acts_by_its_mean_once_fixed_with_ll_mean_when_fixed():
             mean = collector.sac.actor.mean_action(torch.as_tensor(stored["features"])).numpy()
         assert np.allclose(stored["actions"], mean, atol=1e-6) == by_mean
 
+
 TINY = ["--total-steps", "1200", "--checkpoint-every", "600", "--num-envs", "4",
         "--eval-episodes", "1", "--ll-learning-starts", "200", "--hl-learning-starts", "400",
         "--hl-batch-size", "8", "--ll-batch-size", "16", "--hl-update-every", "1"]

@@ -19,14 +19,18 @@ def _path(*legs):
     return np.concatenate([np.tile(tile, (steps, 1)) for tile, steps in legs])
 
 
+def _kind(tiles, goal):
+    return collector_failures.failure_kind(tiles, np.abs(tiles - np.asarray(goal)).sum(axis=1))
+
+
 def test_failure_kinds_on_hand_made_paths():
     goal = (10, 10)
     loop = _path(((5, 5), 100), ((5, 6), 150), ((5, 5), 150), ((5, 6), 100))
-    assert collector_failures.failure_kind(loop, goal) == "loop"
+    assert _kind(loop, goal) == "loop"
     late = _path(*(((k, 3), 25) for k in range(3, 23)))  # 20 tiles, nearest to the goal at the end
-    assert collector_failures.failure_kind(late[:470], (22, 3)) == "late"
+    assert _kind(late[:470], (22, 3)) == "late"
     wander = _path(*(((9, 10), 50),), *(((k, 1), 30) for k in range(1, 16)))  # next to goal, leaves
-    assert collector_failures.failure_kind(wander, goal) == "wander"
+    assert _kind(wander, goal) == "wander"
 
 
 def test_averaged_entry_means_the_hl_weights_and_keeps_the_last_ll():
