@@ -29,10 +29,13 @@ lower, README), done only on reaching the goal.
 Every --checkpoint-every env steps it saves `checkpoint_STEPS.pt` (loads with
 `common.load_policy`), evaluates it on setting 1 and rewrites `collector.json` (every checkpoint
 with its success) and `learning_curve.png`; `train_state.pt` (networks, optimisers, buffers,
-counters, RNG) lets `--resume` continue a stopped run (episodes in flight restart).
+counters, RNG) lets `--resume` continue a stopped run (episodes in flight restart). The run ends
+with `checkpoint_final.pt`: the HL weights averaged over the last --hl-average-last checkpoints
+(stochastic weight averaging; it removed most of the two-tile loops that single checkpoints'
+Q noise makes, README), the last LL, evaluated on 600 setting-1 episodes.
 
     python train_collector.py                                    # runs/collector-s0
-    python train_collector.py --eval-only --checkpoint runs/collector-s0/checkpoint_1200000.pt
+    python train_collector.py --eval-only --checkpoint runs/collector-s0/checkpoint_final.pt
     python train_collector.py --select runs/collector-s0     # -> collectors/{optimal,mediocre}.pt
 """
 
@@ -49,6 +52,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+from torch.optim.swa_utils import AveragedModel
 from tqdm import tqdm
 
 import collect_data
@@ -62,7 +66,8 @@ ALGORITHM = "collector"
 class Args:
     RANGES: ClassVar[dict] = {
         **{name: common.AT_LEAST_1 for name in (
-            "total_steps", "checkpoint_every", "num_envs", "eval_episodes", "hl_channels",
+            "total_steps", "checkpoint_every", "num_envs", "eval_episodes", "hl_average_last",
+            "final_eval_episodes", "hl_channels",
             "hl_batch_size", "hl_buffer_size", "hl_update_every", "hl_n_step", "ll_hidden",
             "ll_batch_size", "ll_buffer_size")},
         **{name: common.NON_NEGATIVE for name in (
@@ -90,14 +95,20 @@ class Args:
     """environments stepped in lockstep"""
     eval_episodes: int = 10
     """evaluation episodes per layout of setting 1 at each checkpoint (12 layouts)"""
+    hl_average_last: int = 5
+    """the run ends with `checkpoint_final.pt`: the HL weights averaged over its last this many
+    checkpoints (stochastic weight averaging), the last LL; 1 = the last checkpoint as it is"""
+    final_eval_episodes: int = 50
+    """evaluation episodes per layout of setting 1 for checkpoint_final.pt (600 at 50)"""
     eval_only: bool = False
     """only evaluate --checkpoint on setting 1, with its own HL, the prior-following HL, the
     velocity tie-break HL and the untrained VRNs of the learners (seeded by --seed)"""
     checkpoint: str | None = None
     """the checkpoint that --eval-only evaluates"""
     select: str | None = None
-    """a run folder: copy its last checkpoint (optimal) and the one whose setting-1 success is
-    nearest --mediocre-success (mediocre) to collectors/, with their success in the 3 settings"""
+    """a run folder: copy its checkpoint_final.pt (optimal; its last checkpoint if it has none) and
+    the checkpoint whose setting-1 success is nearest --mediocre-success (mediocre) to
+    collectors/, with their success in the 3 settings"""
     mediocre_success: float = 0.70
     """the setting-1 success of the paper's mediocre collector (Sect. 5.2)"""
     collectors_dir: str = "collectors"
@@ -117,8 +128,9 @@ class Args:
     """HL transitions per DQN gradient step"""
     hl_buffer_size: int = 300_000
     """HL replay capacity (real and relabelled transitions)"""
-    hl_gamma: float = 0.99
-    """discount per env step; an HL segment of L steps is discounted by gamma^L (Eq. 5)"""
+    hl_gamma: float = 0.998
+    """discount per env step; an HL segment of L steps is discounted by gamma^L (Eq. 5). At 0.99
+    returns of 230 and 250 steps differ by 1.8, less than the Q noise far from the goal (README)"""
     hl_tau: float = 0.02
     """Polyak rate of the HL target network, every HL gradient step"""
     hl_learning_starts: int = 300_000
@@ -630,12 +642,17 @@ def evaluate_setting1(policy_entry: dict, episodes_per_layout: int, seed: int,
     return common.evaluate(policy, common.evaluation_episodes(1, episodes_per_layout, seed), seed)
 
 
-def plot_curve(path: str, history: list) -> None:
+def plot_curve(path: str, history: list, final: dict | None = None) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(6, 3.5))
     ax.plot([h["env_steps"] for h in history], [h["success_setting_1"] for h in history], "o-")
+    if final:
+        ax.plot(final["env_steps"], final["success_setting_1"], "r*", markersize=12,
+                label=f"final: HL averaged over {len(final['averaged'])} checkpoints "
+                      f"({final['episodes']} episodes)")
+        ax.legend(fontsize=8, loc="lower right")
     for level, label in ((0.70, "mediocre (0.70)"), (0.97, "optimal (0.97)")):
         ax.axhline(level, color="grey", lw=0.8, ls="--")
         ax.text(0, level + 0.01, label, fontsize=8, color="grey")
@@ -669,12 +686,45 @@ def save_checkpoint(collector: Collector, out: str, history: list, timing: dict)
     state_path = os.path.join(out, "train_state.pt")
     torch.save(collector.state(), state_path + ".tmp")
     os.replace(state_path + ".tmp", state_path)
+    write_run_record(out, args, history)
+    return history[-1]
+
+
+def write_run_record(out: str, args: Args, history: list, final: dict | None = None) -> None:
+    """collector.json (every checkpoint with its success, and the final one) and its curve."""
     tmp = os.path.join(out, "collector.json.tmp")
     with open(tmp, "w") as f:
-        json.dump({"args": asdict(args), "checkpoints": history}, f, indent=2)
+        json.dump({"args": asdict(args), "checkpoints": history,
+                   **({"final": final} if final else {})}, f, indent=2)
     os.replace(tmp, os.path.join(out, "collector.json"))
-    plot_curve(os.path.join(out, "learning_curve.png"), history)
-    return history[-1]
+    plot_curve(os.path.join(out, "learning_curve.png"), history, final)
+
+
+def averaged_entry(entries: list) -> dict:
+    """The last entry with its HL replaced by the average of all entries' HL weights
+    (`torch.optim.swa_utils.AveragedModel`, the stochastic weight averaging of Izmailov et al.)."""
+    average = AveragedModel(common.build_network(entries[0]["hl"]))
+    for entry in entries:  # the first update copies, the later ones average
+        average.update_parameters(common.build_network(entry["hl"]))
+    hl = average.module
+    return {**entries[-1], "hl": {**entries[-1]["hl"], "state_dict": hl.state_dict()}}
+
+
+def save_final(out: str, args: Args, history: list) -> dict:
+    """checkpoint_final.pt: the HL averaged over the last --hl-average-last checkpoints, with the
+    last one's LL, evaluated on setting 1 over --final-eval-episodes per layout."""
+    names = [point["checkpoint"] for point in history[-args.hl_average_last:]]
+    entry = averaged_entry([common.load_checkpoint_or_exit(os.path.join(out, name))["policy"]
+                            for name in names])
+    path = os.path.join(out, "checkpoint_final.pt")
+    common.save_checkpoint(path, ALGORITHM, args, entry, env_steps=history[-1]["env_steps"],
+                           averaged=names)
+    result = evaluate_setting1(entry, args.final_eval_episodes, common.eval_seed(args.seed))
+    final = {"checkpoint": os.path.basename(path), "averaged": names,
+             "env_steps": history[-1]["env_steps"], "episodes": 12 * args.final_eval_episodes,
+             "success_setting_1": result["success_rate"], "mean_length": result["mean_length"]}
+    write_run_record(out, args, history, final)
+    return final
 
 
 def eval_only(args: Args) -> None:
@@ -698,10 +748,11 @@ def select(args: Args) -> None:
     import shutil
     try:
         with open(os.path.join(args.select, "collector.json")) as f:
-            history = json.load(f)["checkpoints"]
+            record = json.load(f)
+        history = record["checkpoints"]
     except (OSError, ValueError, KeyError) as error:
         common.exit_with_error(f"--select {args.select}: no readable collector.json ({error})")
-    chosen = {"optimal": history[-1],
+    chosen = {"optimal": record.get("final", history[-1]),
               "mediocre": min(history, key=lambda h: (abs(h["success_setting_1"]
                                                           - args.mediocre_success),
                                                       -h["env_steps"]))}
@@ -779,8 +830,11 @@ def main(args: Args) -> None:
                        f"{point['epsilon']:.2f}, {point['env_steps_per_s']:.0f} env steps/s, "
                        f"{point['updates_per_s']:.0f} updates/s")
     bar.close()
+    final = save_final(out, args, history)
     print(f"[{ALGORITHM}] wrote {len(history)} checkpoints to {out} (collector.json, "
-          f"learning_curve.png)")
+          f"learning_curve.png); checkpoint_final.pt (HL averaged over "
+          f"{len(final['averaged'])}): setting-1 success {final['success_setting_1']:.3f} of "
+          f"{final['episodes']} episodes")
 
 
 if __name__ == "__main__":

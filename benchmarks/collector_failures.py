@@ -9,8 +9,8 @@ seeds as its `--eval-only` for each `--seeds` value) and sorts every failed epis
 - `wander`: anything else (it moves, but not towards the goal); `next to goal` counts those that
   had been on a neighbour of the goal tile.
 
-With several `--checkpoints` their HL weights are averaged (`torch.optim.swa_utils.AveragedModel`,
-the stochastic weight averaging of Izmailov et al. 2018) and the last one's LL acts under them.
+With several `--checkpoints` their HL weights are averaged (`train_collector.averaged_entry`, as
+for a run's checkpoint_final.pt) and the last one's LL acts under them.
 
     python benchmarks/collector_failures.py --checkpoints collectors/optimal.pt
     python benchmarks/collector_failures.py \
@@ -26,10 +26,10 @@ from typing import ClassVar
 
 import numpy as np
 import torch
-from torch.optim.swa_utils import AveragedModel
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import common  # noqa: E402
+from train_collector import averaged_entry  # noqa: E402
 
 LOOP_WINDOW, LOOP_TILES, LATE_STEP = 200, 2, 450
 KINDS = ("loop", "late", "wander")
@@ -44,15 +44,6 @@ class Args:
     """setting-1 episodes per layout (12 layouts) for each seed"""
     seeds: tuple[int, ...] = (0, 1)
     """evaluation seeds as `train_collector.py --seed` takes them (0: the run's own evaluation)"""
-
-
-def averaged_entry(entries: list) -> dict:
-    """The last entry with its HL replaced by the average of all entries' HL weights."""
-    average = AveragedModel(common.build_network(entries[0]["hl"]))
-    for entry in entries:  # the first update copies, the later ones average
-        average.update_parameters(common.build_network(entry["hl"]))
-    hl = average.module
-    return {**entries[-1], "hl": {**entries[-1]["hl"], "state_dict": hl.state_dict()}}
 
 
 def failure_kind(tiles: np.ndarray, distance: np.ndarray) -> str:

@@ -221,9 +221,23 @@ def test_ll_acts_by_its_mean_once_fixed_with_ll_mean_when_fixed():
         assert np.allclose(stored["actions"], mean, atol=1e-6) == by_mean
 
 
+def test_averaged_entry_means_the_hl_weights_and_keeps_the_last_ll():
+    torch.manual_seed(0)
+    hls = [common.VRN(), common.VRN()]
+    lls = [common.SquashedGaussianMLP(), common.SquashedGaussianMLP()]
+    entries = [common.hierarchical_entry(hl, ll) for hl, ll in zip(hls, lls)]
+    averaged = tc.averaged_entry(entries)
+    for name, weight in averaged["hl"]["state_dict"].items():
+        expected = (hls[0].state_dict()[name] + hls[1].state_dict()[name]) / 2
+        assert torch.allclose(weight, expected)
+    assert averaged["ll"] is entries[1]["ll"]
+    common.policy_from_entry(averaged)  # it builds into a policy
+
+
 TINY = ["--total-steps", "1200", "--checkpoint-every", "600", "--num-envs", "4",
         "--eval-episodes", "1", "--ll-learning-starts", "200", "--hl-learning-starts", "400",
-        "--hl-batch-size", "8", "--ll-batch-size", "16", "--hl-update-every", "1"]
+        "--hl-batch-size", "8", "--ll-batch-size", "16", "--hl-update-every", "1",
+        "--final-eval-episodes", "1"]
 
 
 @pytest.fixture(scope="module")
@@ -246,6 +260,16 @@ def test_tiny_run_writes_checkpoints_that_load_and_collect(tiny_run, tmp_path):
     assert checkpoint["algorithm"] == "collector" and checkpoint["env_steps"] == 1200
     policy = common.load_policy(str(out / history[-1]["checkpoint"]))
     assert isinstance(policy, common.HierarchicalPolicy)
+    with open(out / "collector.json") as f:
+        final = json.load(f)["final"]
+    assert final["averaged"] == [h["checkpoint"] for h in history] and final["episodes"] == 12
+    averaged = common.load_checkpoint(str(out / "checkpoint_final.pt"))["policy"]
+    ends = [common.load_checkpoint(str(out / h["checkpoint"]))["policy"] for h in history]
+    for name, weight in averaged["hl"]["state_dict"].items():
+        assert torch.allclose(weight, (ends[0]["hl"]["state_dict"][name]
+                                       + ends[1]["hl"]["state_dict"][name]) / 2)
+    assert all(torch.equal(w, ends[1]["ll"]["state_dict"][k])
+               for k, w in averaged["ll"]["state_dict"].items())
     data_path = tmp_path / "from_collector.npz"
     collected = run_script("collect_data.py", "--collector", str(out / history[-1]["checkpoint"]),
                            "--rollouts-per-pair", "1", "--out", str(data_path),
@@ -259,7 +283,7 @@ def test_tiny_run_writes_checkpoints_that_load_and_collect(tiny_run, tmp_path):
     assert meta["collector"].endswith(history[-1]["checkpoint"])
 
 
-def test_select_copies_the_last_and_the_nearest_to_mediocre(tiny_run, tmp_path):
+def test_select_copies_the_final_and_the_nearest_to_mediocre(tiny_run, tmp_path):
     out, _ = tiny_run
     with open(out / "collector.json") as f:
         history = json.load(f)["checkpoints"]
@@ -269,7 +293,7 @@ def test_select_copies_the_last_and_the_nearest_to_mediocre(tiny_run, tmp_path):
     assert result.returncode == 0, result.stderr
     with open(tmp_path / "collectors.json") as f:
         summary = json.load(f)
-    assert summary["optimal"]["source"] == history[-1]["checkpoint"]
+    assert summary["optimal"]["source"] == "checkpoint_final.pt"
     first, last = history
     tie = first["success_setting_1"] == last["success_setting_1"]
     assert summary["mediocre"]["source"] == (last if tie else first)["checkpoint"]  # ties: later
@@ -305,6 +329,8 @@ def test_tiny_run_resumes_and_refuses_to_overwrite(tiny_run, tmp_path):
         history = json.load(f)["checkpoints"]
     assert [h["env_steps"] for h in history] == [600, 1200, 1800]
     assert history[-1]["wall_time_s"] >= history[1]["wall_time_s"]
+    with open(resumed_out / "collector.json") as f:
+        assert json.load(f)["final"]["averaged"] == [h["checkpoint"] for h in history]
 
 
 def test_committed_collectors_load_and_match_their_record():

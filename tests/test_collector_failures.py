@@ -33,19 +33,6 @@ def test_failure_kinds_on_hand_made_paths():
     assert _kind(wander, goal) == "wander"
 
 
-def test_averaged_entry_means_the_hl_weights_and_keeps_the_last_ll():
-    torch.manual_seed(0)
-    hls = [common.VRN(), common.VRN()]
-    lls = [common.SquashedGaussianMLP(), common.SquashedGaussianMLP()]
-    entries = [common.hierarchical_entry(hl, ll) for hl, ll in zip(hls, lls)]
-    averaged = collector_failures.averaged_entry(entries)
-    for name, weight in averaged["hl"]["state_dict"].items():
-        expected = (hls[0].state_dict()[name] + hls[1].state_dict()[name]) / 2
-        assert torch.allclose(weight, expected)
-    assert averaged["ll"] is entries[1]["ll"]
-    common.policy_from_entry(averaged)  # it builds into a policy
-
-
 def test_main_counts_every_failure_once(tmp_path, capsys):
     torch.manual_seed(0)
     path = str(tmp_path / "checkpoint.pt")
