@@ -1,5 +1,5 @@
-"""benchmarks/collector_failures.py: the failure kinds on hand-made tile paths, and the HL weight
-average against a hand computation."""
+"""benchmarks/collector_failures.py: the failure kinds on hand-made tile paths, and every failure
+counted once (the HL weight average is tested with train_collector.averaged_entry)."""
 
 import os
 import sys
