@@ -38,6 +38,7 @@ from env_pointmaze import (  # noqa: F401  the world, re-exported: common.X keep
     layout_array,
     layouts,
     navigator_fractions,
+    physics,
     start_goal_pairs,
     tile_center,
     tile_of,
@@ -425,7 +426,22 @@ def dataset_meta(**fields) -> str:
     import mujoco
     versions = {"numpy": np.__version__, "torch": torch.__version__, "mujoco": mujoco.__version__,
                 "gymnasium": gymnasium.__version__}
-    return json.dumps({**fields, "T": T_MAX, "H": H, "versions": versions})
+    return json.dumps({**fields, "T": T_MAX, "H": H, "physics": physics(), "versions": versions})
+
+
+# world v2's physics: those of every checkpoint and dataset made before they recorded their own
+UNRECORDED_PHYSICS = {"TIMESTEP": 0.01, "FRAME_SKIP": 10.0, "THRUST_GEAR": 3.0,
+                      "REVERSE_THRUST": 0.15, "ROTATION_GEAR": 6.0, "DAMPING_XY": 0.3,
+                      "DAMPING_THETA": 5.0, "AGENT_RADIUS": 0.15}
+
+
+def physics_mismatch(recorded: dict | None) -> str | None:
+    """Why a checkpoint's or dataset's recorded physics are not the world's now (None: they are);
+    a file that records none was made in world v2 (UNRECORDED_PHYSICS)."""
+    recorded = UNRECORDED_PHYSICS if recorded is None else recorded
+    differs = [f"{name} {recorded.get(name)} (now {value})" for name, value in physics().items()
+               if recorded.get(name) != value]
+    return "it was made under other physics: " + ", ".join(differs) if differs else None
 
 
 def save_dataset(path: str, data: dict) -> None:
@@ -478,6 +494,9 @@ def load_dataset(path: str) -> dict:
         data["meta"] = json.loads(str(data["meta"]))
     except json.JSONDecodeError:
         fail("'meta' is not a JSON string")
+    mismatch = physics_mismatch(data["meta"].get("physics"))
+    if mismatch:
+        fail(f"{mismatch}: collect it again")
     n, e = sizes["N"], sizes["E"]
     ids = data["episode_ids"]
     if n == 0 or e == 0:
@@ -982,7 +1001,7 @@ def save_checkpoint(path: str, algorithm: str, args, policy_entry: dict, **extra
     """Write a checkpoint atomically: weights, Args and what is needed to act."""
     from dataclasses import asdict
     checkpoint = {"format": CHECKPOINT_FORMAT, "algorithm": algorithm, "args": asdict(args),
-                  "policy": policy_entry, **extra}
+                  "physics": physics(), "policy": policy_entry, **extra}
     tmp = f"{path}.tmp{os.getpid()}"
     torch.save(checkpoint, tmp)
     os.replace(tmp, path)
@@ -998,6 +1017,9 @@ def load_checkpoint(path: str, algorithms=None) -> dict:
         raise ValueError(f"{path}: not a readable checkpoint ({type(error).__name__})") from None
     if not isinstance(checkpoint, dict) or checkpoint.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path}: not a {CHECKPOINT_FORMAT} checkpoint")
+    mismatch = physics_mismatch(checkpoint.get("physics"))
+    if mismatch:
+        raise ValueError(f"{path}: {mismatch}")
     if algorithms is not None and checkpoint["algorithm"] not in algorithms:
         raise ValueError(f"{path}: a '{checkpoint['algorithm']}' checkpoint, expected one of "
                          f"{sorted(algorithms)}")

@@ -241,6 +241,14 @@ ROTATION_GEAR = 6.0  # peak angular acceleration (rad/s^2): a weak rotation moto
 DAMPING_XY = 0.3  # little drag: the agent keeps its momentum (terminal speed 10 tiles/s)
 DAMPING_THETA = 5.0  # with ROTATION_GEAR, caps the spin at 1.2 rad/s
 AGENT_RADIUS = 0.15
+PHYSICS = ("TIMESTEP", "FRAME_SKIP", "THRUST_GEAR", "REVERSE_THRUST", "ROTATION_GEAR", "DAMPING_XY",
+           "DAMPING_THETA", "AGENT_RADIUS")  # the constants above: the world a policy acts in
+
+
+def physics() -> dict:
+    """The physics constants now in force, by name: checkpoints and datasets record them, and
+    loading refuses those made under other physics."""
+    return {name: float(globals()[name]) for name in PHYSICS}
 
 
 def thrust_control(a_v):

@@ -694,7 +694,7 @@ def write_run_record(out: str, args: Args, history: list, final: dict | None = N
     """collector.json (every checkpoint with its success, and the final one) and its curve."""
     tmp = os.path.join(out, "collector.json.tmp")
     with open(tmp, "w") as f:
-        json.dump({"args": asdict(args), "checkpoints": history,
+        json.dump({"args": asdict(args), "physics": common.physics(), "checkpoints": history,
                    **({"final": final} if final else {})}, f, indent=2)
     os.replace(tmp, os.path.join(out, "collector.json"))
     plot_curve(os.path.join(out, "learning_curve.png"), history, final)

@@ -8,6 +8,7 @@ everything downstream (collectors, datasets, Table 1); this probe tells which ch
 
     python benchmarks/world_probe.py --out runs/probe-world                     # the world as is
     python benchmarks/world_probe.py --set DAMPING_XY=0.15 --out runs/probe-damping
+    python benchmarks/world_probe.py --set DAMPING_XY=0.15 ROTATION_GEAR=5 --out runs/probe-both
 """
 
 from __future__ import annotations
@@ -33,7 +34,8 @@ class Args:
     """run folder of the LL pre-training (train_collector.py's --out)"""
     set: tuple[str, ...] = ()
     """physics constants of env_pointmaze to patch, NAME=VALUE (NAME one of THRUST_GEAR,
-    REVERSE_THRUST, ROTATION_GEAR, DAMPING_XY, DAMPING_THETA); none: the world as it is"""
+    REVERSE_THRUST, ROTATION_GEAR, DAMPING_XY, DAMPING_THETA), several after one --set (a second
+    --set replaces the first); none: the world as it is"""
     pretrain_steps: int = 300_000
     """env steps of LL pre-training under a random HL (train_collector.py's --hl-learning-starts)"""
     seed: int = 0

@@ -252,7 +252,9 @@ def test_tiny_run_writes_checkpoints_that_load_and_collect(tiny_run, tmp_path):
     out, result = tiny_run
     assert "env steps/s" in result.stdout + result.stderr
     with open(out / "collector.json") as f:
-        history = json.load(f)["checkpoints"]
+        record = json.load(f)
+    history = record["checkpoints"]
+    assert record["physics"] == common.physics()  # the world the run was made in
     assert [h["env_steps"] for h in history] == [600, 1200]
     assert all(0.0 <= h["success_setting_1"] <= 1.0 for h in history)
     assert os.path.getsize(out / "learning_curve.png") > 0

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import common
+import env_pointmaze
 from conftest import run_script
 
 
@@ -110,6 +111,9 @@ def _bad_cases():
                                 r"'observations' holds NaN"),
         "inf in actions": (_set(d, "actions", (0, 1), np.inf), r"'actions' holds NaN or infinite"),
         "meta not JSON": (_replace(d, "meta", "{not json"), r"'meta' is not a JSON string"),
+        "other physics": (_replace(d, "meta", json.dumps({**json.loads(d["meta"]), "physics": {
+            **common.physics(), "ROTATION_GEAR": 4.0}})),
+            r"made under other physics: ROTATION_GEAR 4\.0 \(now 6\.0\): collect it again"),
         "episode ids skip": (_replace(d, "episode_ids", np.array([0, 0, 0, 2, 2, 2, 2])),
                              r"episode_ids must run contiguously"),
         "episode ids from 1": (_replace(d, "episode_ids", np.array([1, 1, 1, 1, 1, 1, 1])),
@@ -149,6 +153,16 @@ def test_the_valid_base_case_loads(tmp_path):
     path = tmp_path / "ok.npz"
     np.savez_compressed(path, **_two_episodes())
     common.load_dataset(str(path))
+
+
+def test_a_dataset_without_physics_was_made_in_world_v2(tmp_path, monkeypatch):
+    d = _two_episodes()
+    path = tmp_path / "v2.npz"
+    np.savez_compressed(path, **_replace(d, "meta", json.dumps(_without(json.loads(d["meta"]),
+                                                                        "physics"))))
+    assert common.load_dataset(str(path))["meta"].get("physics") is None
+    monkeypatch.setattr(env_pointmaze, "DAMPING_XY", 0.15)
+    assert re.search(r"other physics: DAMPING_XY 0\.3 \(now 0\.15\)", _load_error(path))
 
 
 @pytest.mark.parametrize("case", list(BAD_CASES))
