@@ -262,8 +262,7 @@ def test_tiny_run_writes_checkpoints_that_load_and_collect(tiny_run, tmp_path):
     assert checkpoint["algorithm"] == "collector" and checkpoint["env_steps"] == 1200
     policy = common.load_policy(str(out / history[-1]["checkpoint"]))
     assert isinstance(policy, common.HierarchicalPolicy)
-    with open(out / "collector.json") as f:
-        final = json.load(f)["final"]
+    final = record["final"]
     assert final["averaged"] == [h["checkpoint"] for h in history] and final["episodes"] == 12
     averaged = common.load_checkpoint(str(out / "checkpoint_final.pt"))["policy"]
     ends = [common.load_checkpoint(str(out / h["checkpoint"]))["policy"] for h in history]
