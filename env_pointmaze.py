@@ -9,14 +9,15 @@ along the heading and rotational acceleration. Thrust acts only along the headin
 velocity persists while the agent turns (hovercraft-like), so a good controller must plan its
 turns.
 
-World v2 physics: little linear damping (the agent keeps its momentum), a weak rotation motor
-(about 1.2 rad/s of spin at most) and weak braking: reverse thrust is only REVERSE_THRUST = 15 %
-of forward thrust (the thrust action maps piecewise-linearly, a >= 0 -> a, a < 0 -> 0.15 a, so
-the whole action axis is used and 0 still coasts). An HL that follows the shortest-path prior
-with a fixed tie-break makes L-shaped paths; the agent reaches the corner fast, cannot brake or
-turn in time, overshoots, and the prior sends it back: it can orbit the turn until the time
-limit. Shortest-path planning on tiles alone is therefore not enough; an HL that takes the state
-(velocity, heading) into account does much better.
+World v3 physics: little linear damping (the agent keeps its momentum), a weak rotation motor (about
+1.2 rad/s of spin at most) and weak braking: reverse thrust is only REVERSE_THRUST = 8 % of forward
+thrust (the thrust action maps piecewise-linearly, a >= 0 -> a, a < 0 -> 0.08 a, so the whole action
+axis is used and 0 still coasts; world v2 had 15 %, under which the prior-following HL over the
+collector's trained LL succeeded too often, 0.83-0.93). An HL that follows the shortest-path prior
+with a fixed tie-break makes L-shaped paths; the agent reaches the corner fast, cannot brake or turn
+in time, overshoots, and the prior sends it back: it can orbit the turn until the time limit.
+Shortest-path planning on tiles alone is therefore not enough; an HL that takes the state (velocity,
+heading) into account does much better.
 
 Layouts: an outer wall ring plus short random interior wall segments, open enough that a greedy
 local navigator solves most pairs (`navigator_fractions`), as the paper's flat baselines suggest.
@@ -236,7 +237,7 @@ def navigator_fractions(seed: int = 0, max_moves: int = NAVIGATOR_MOVES) -> dict
 TIMESTEP = 0.01  # MuJoCo step (s), Euler
 FRAME_SKIP = 10  # MuJoCo steps per env step: one control step is 0.1 s
 THRUST_GEAR = 3.0  # peak forward acceleration (tiles/s^2); unit mass, so gear = acceleration
-REVERSE_THRUST = 0.15  # reverse thrust as a share of forward thrust: weak braking
+REVERSE_THRUST = 0.08  # reverse thrust as a share of forward thrust: weak braking (v2: 0.15)
 ROTATION_GEAR = 6.0  # peak angular acceleration (rad/s^2): a weak rotation motor
 DAMPING_XY = 0.3  # little drag: the agent keeps its momentum (terminal speed 10 tiles/s)
 DAMPING_THETA = 5.0  # with ROTATION_GEAR, caps the spin at 1.2 rad/s

@@ -4,7 +4,8 @@ Each (algorithm, dataset, seed) run is an independent job with its own folder un
 RESULTS/runs/; a job is done when its results.json exists, so an interrupted run resumes where it
 stopped, and a failed job is reported without stopping the others (only the jobs that need it are
 skipped; the table is still written, and the command then exits with status 1); a job that is
-not done starts with --overwrite, replacing what a failed attempt left.
+not done starts with --overwrite, replacing what a failed attempt left. Finished datasets and
+runs made under other physics (their recorded world) are refused before anything runs.
 Jobs run in local processes (`--workers`), or on a Dask cluster (`--dask ADDRESS`,
 `pip install -e ".[cluster]"`; the results folder must then be on a filesystem the workers share).
 
@@ -26,6 +27,7 @@ from dataclasses import dataclass, field
 from typing import ClassVar, Literal
 
 import numpy as np
+import torch
 
 import common
 
@@ -111,6 +113,22 @@ def build_jobs(args: Args) -> list[Job]:
             for name, script, kind, needs in ROWS.values():
                 train(name, script, kind, needs)
     return jobs
+
+
+def other_physics(job: Job) -> str | None:
+    """Why a finished job's file must not be reused (None: it may): the dataset's `meta` or the
+    run's checkpoint.pt records other physics than the world's now."""
+    if job.done_file.endswith(".npz"):
+        path = job.done_file
+        with np.load(path) as data:
+            recorded = json.loads(str(data["meta"])).get("physics") if "meta" in data else None
+    else:
+        path = os.path.join(os.path.dirname(job.done_file), "checkpoint.pt")
+        if not os.path.exists(path):
+            return None
+        recorded = torch.load(path, map_location="cpu", weights_only=True).get("physics")
+    mismatch = common.physics_mismatch(recorded)
+    return f"{path}: {mismatch}" if mismatch else None
 
 
 def run_job(job: Job) -> tuple[str, int, float]:
@@ -331,6 +349,11 @@ def main(args: Args) -> None:
     if not args.table_only:
         common.check_writable(args.data_dir, "--data-dir", folder=True)
         jobs = build_jobs(args)
+        stale = [why for job in jobs
+                 if os.path.exists(job.done_file) and (why := other_physics(job))]
+        if stale:
+            common.exit_with_error(f"{stale[0]} ({len(stale)} finished files so): the world "
+                                   "changed since; give a fresh --results (and --data-dir)")
         if args.dask:
             from dask.distributed import Client, LocalCluster
             cluster = (LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=False,

@@ -26,13 +26,15 @@ HL transitions: r^Z and gamma^Z of Eq. (5) from the env's reward (-1 per step, 0
 reaches the goal) over up to --hl-n-step consecutive segments (n-step targets: 1 segment plateaued
 lower, README), done only on reaching the goal.
 
-Every --checkpoint-every env steps it saves `checkpoint_STEPS.pt` (loads with
-`common.load_policy`), evaluates it on setting 1 and rewrites `collector.json` (every checkpoint
-with its success) and `learning_curve.png`; `train_state.pt` (networks, optimisers, buffers,
-counters, RNG) lets `--resume` continue a stopped run (episodes in flight restart). The run ends
-with `checkpoint_final.pt`: the HL weights averaged over the last --hl-average-last checkpoints
-(stochastic weight averaging; it removed most of the two-tile loops that single checkpoints'
-Q noise makes, README), the last LL, evaluated on 600 setting-1 episodes.
+Every --checkpoint-every env steps, and every --rise-checkpoint-every in the HL's first stretch of
+learning (where its success climbs within some 20k steps and the mediocre checkpoint lies), it
+saves `checkpoint_STEPS.pt` (loads with `common.load_policy`), evaluates it on setting 1 and
+rewrites `collector.json` (every checkpoint with its success) and `learning_curve.png`;
+`train_state.pt` (networks, optimisers, buffers, counters, RNG) lets `--resume` continue a stopped
+run (episodes in flight restart). The run ends with `checkpoint_final.pt`: the HL weights averaged
+over the last --hl-average-last checkpoints (stochastic weight averaging; it removed most of the
+two-tile loops that single checkpoints' Q noise makes, README), the last LL, evaluated on 600
+setting-1 episodes.
 
     python train_collector.py                                    # runs/collector-s0
     python train_collector.py --eval-only --checkpoint runs/collector-s0/checkpoint_final.pt
@@ -71,8 +73,9 @@ class Args:
             "hl_batch_size", "hl_buffer_size", "hl_update_every", "hl_n_step", "ll_hidden",
             "ll_batch_size", "ll_buffer_size")},
         **{name: common.NON_NEGATIVE for name in (
-            "seed", "hl_learning_starts", "her_k", "ll_learning_starts", "ll_updates",
-            "ll_learning_ends", "ll_arrival_speed", "ll_progress_weight", "exploration_steps")},
+            "seed", "rise_checkpoint_every", "hl_learning_starts", "her_k", "ll_learning_starts",
+            "ll_updates", "ll_learning_ends", "ll_arrival_speed", "ll_progress_weight",
+            "exploration_steps")},
         **{name: common.POSITIVE for name in ("hl_learning_rate", "hl_learning_rate_end",
                                               "ll_policy_lr", "ll_q_lr")},
         **{name: common.UNIT for name in ("mediocre_success", "hl_gamma", "epsilon_start",
@@ -83,6 +86,10 @@ class Args:
     """environment steps of the whole run (all envs together)"""
     checkpoint_every: int = 50_000
     """save a checkpoint and evaluate it on setting 1 every this many env steps"""
+    rise_checkpoint_every: int = 2_500
+    """also checkpoint every this many env steps in the HL's first --checkpoint-every env steps
+    of learning, where its success climbs from about 0 to 0.8: the mediocre checkpoint (nearest
+    --mediocre-success) lies there; 0 = none"""
     seed: int = 0
     """seed of the networks, the exploration and the episodes"""
     out: str | None = None
@@ -775,6 +782,19 @@ def select(args: Args) -> None:
         json.dump({"run": args.select, **summary}, f, indent=2)
 
 
+def next_checkpoint_step(env_steps: int, args: Args) -> int:
+    """The first checkpoint after `env_steps`: every --checkpoint-every, and every
+    --rise-checkpoint-every after --hl-learning-starts until the next regular one after it."""
+    regular = (env_steps // args.checkpoint_every + 1) * args.checkpoint_every
+    if not args.rise_checkpoint_every:
+        return regular
+    rise_start = args.hl_learning_starts
+    rise_end = (rise_start // args.checkpoint_every + 1) * args.checkpoint_every
+    rise = rise_start + max(1, (env_steps - rise_start) // args.rise_checkpoint_every + 1) \
+        * args.rise_checkpoint_every
+    return min(regular, rise) if rise < rise_end else regular
+
+
 def main(args: Args) -> None:
     if args.eval_only:
         return eval_only(args)
@@ -802,7 +822,7 @@ def main(args: Args) -> None:
     collector.start_episodes()
     start, steps_at_start = time.time(), collector.env_steps
     updates_at_start = collector.ll_gradient_steps + collector.hl_gradient_steps
-    next_checkpoint = (collector.env_steps // args.checkpoint_every + 1) * args.checkpoint_every
+    next_checkpoint = next_checkpoint_step(collector.env_steps, args)
     bar = tqdm(total=args.total_steps, initial=collector.env_steps, desc=ALGORITHM, unit="step",
                mininterval=5)
     while collector.env_steps < args.total_steps:
@@ -814,7 +834,7 @@ def main(args: Args) -> None:
             for tag, value in {**logs, "charts/epsilon": collector.epsilon()}.items():
                 writer.add_scalar(tag, value, collector.env_steps)
         if collector.env_steps >= next_checkpoint or collector.env_steps >= args.total_steps:
-            next_checkpoint += args.checkpoint_every
+            next_checkpoint = next_checkpoint_step(collector.env_steps, args)
             seconds = time.time() - start
             point = save_checkpoint(collector, out, history, {
                 "env_steps_per_s": round((collector.env_steps - steps_at_start) / seconds, 1),

@@ -63,8 +63,8 @@ def test_tiny_collection_loads_with_one_episode_per_pair(optimal):
 
 
 def test_optimal_expert_succeeds(optimal):
-    # world v2: the prior-following scripted expert overshoots some L-shaped turns (weak braking,
-    # momentum) and orbits them until the time limit; 0.85 measured on setting 1
+    # world v3: the prior-following scripted expert overshoots some L-shaped turns (weak braking,
+    # momentum) and orbits them until the time limit; 0.849 over 6000 setting-1 episodes
     assert 0.75 <= _success_rate(optimal) <= 0.93
     goal_reached = common.tiles_of(optimal["next_observations"][optimal["terminals"], :2])
     assert np.array_equal(goal_reached, optimal["goals"][optimal["terminals"]])
@@ -138,8 +138,8 @@ def test_expert_on_a_users_own_maze(with_wall):
     maze = _own_maze(with_wall)
     episodes = [(maze, (3, 3), (20, 18))] * 4 + [(maze, (20, 3), (3, 18))] * 2
     result = common.evaluate(collect_data.expert("optimal", 0), episodes, seed=5)
-    # world v2: the prior-following expert may orbit the turn of an L-shaped path until the time
-    # limit (4 and 3 of these 6 episodes succeed, without and with the wall)
+    # world v3: the prior-following expert may orbit the turn of an L-shaped path until the time
+    # limit (4 of these 6 episodes succeed, without and with the wall)
     assert sum(result["successes"]) >= 2, result
     shortest = common.bfs_distances(maze.astype(bool), (20, 18))[3, 3]
     lengths = np.array(result["lengths"])[result["successes"]]

@@ -234,6 +234,21 @@ def test_averaged_entry_means_the_hl_weights_and_keeps_the_last_ll():
     common.policy_from_entry(averaged)  # it builds into a policy
 
 
+def test_checkpoints_come_every_rise_step_in_the_hls_first_stretch_then_regularly():
+    args = common.cli(tc.Args, ["--checkpoint-every", "50", "--hl-learning-starts", "100",
+                                "--rise-checkpoint-every", "10"])
+    steps, schedule = 0, []
+    while steps < 250:
+        steps = tc.next_checkpoint_step(steps, args)
+        schedule.append(steps)
+    assert schedule == [50, 100, 110, 120, 130, 140, 150, 200, 250]
+    args.hl_learning_starts = 120  # not on the regular grid: the rise runs to the next one
+    assert [tc.next_checkpoint_step(s, args) for s in (99, 100, 120, 125, 130, 140, 150)] == \
+        [100, 130, 130, 130, 140, 150, 200]
+    args.rise_checkpoint_every = 0
+    assert [tc.next_checkpoint_step(s, args) for s in (0, 99, 100, 130)] == [50, 100, 150, 150]
+
+
 TINY = ["--total-steps", "1200", "--checkpoint-every", "600", "--num-envs", "4",
         "--eval-episodes", "1", "--ll-learning-starts", "200", "--hl-learning-starts", "400",
         "--hl-batch-size", "8", "--ll-batch-size", "16", "--hl-update-every", "1",

@@ -160,9 +160,9 @@ def test_a_dataset_without_physics_was_made_in_world_v2(tmp_path, monkeypatch):
     path = tmp_path / "v2.npz"
     np.savez_compressed(path, **_replace(d, "meta", json.dumps(_without(json.loads(d["meta"]),
                                                                         "physics"))))
+    assert re.search(r"other physics: REVERSE_THRUST 0\.15 \(now 0\.08\)", _load_error(path))
+    monkeypatch.setattr(env_pointmaze, "REVERSE_THRUST", 0.15)
     assert common.load_dataset(str(path))["meta"].get("physics") is None
-    monkeypatch.setattr(env_pointmaze, "DAMPING_XY", 0.15)
-    assert re.search(r"other physics: DAMPING_XY 0\.3 \(now 0\.15\)", _load_error(path))
 
 
 @pytest.mark.parametrize("case", list(BAD_CASES))

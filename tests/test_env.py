@@ -81,7 +81,7 @@ def test_heading_thrust_and_goal_reward():
 def test_momentum_weak_braking_and_slow_spin():
     # thrust action a >= 0 -> a, a < 0 -> REVERSE_THRUST * a: the whole axis is used, 0 coasts
     assert env_pointmaze.thrust_control(np.array([-1.0, -0.5, 0.0, 0.5, 1.0])) == pytest.approx(
-        [-0.15, -0.075, 0.0, 0.5, 1.0])
+        [-0.08, -0.04, 0.0, 0.5, 1.0])
     env = env_pointmaze.PointMazeEnv()
     empty = np.ones((25, 25), dtype=int)
     empty[1:-1, 1:-1] = 0
@@ -94,15 +94,15 @@ def test_momentum_weak_braking_and_slow_spin():
         return obs["state"]
 
     fly([-0.5, 0.0], 1)
-    assert env.data.ctrl[0] == pytest.approx(-0.15 * 0.5)
-    k, forward, reverse = env_pointmaze.DAMPING_XY, env_pointmaze.THRUST_GEAR, 0.15 * 3.0
+    assert env.data.ctrl[0] == pytest.approx(-0.08 * 0.5)
+    k, forward, reverse = env_pointmaze.DAMPING_XY, env_pointmaze.THRUST_GEAR, 0.08 * 3.0
     # 1 s of full thrust from rest; 1 s coasting and 1 s full reverse from 3 tiles/s (x' = -k x + a)
     assert fly([1.0, 0.0], 10)[3] == pytest.approx(forward / k * (1 - np.exp(-k)), rel=0.01)
     coast = fly([0.0, 0.0], 10, speed=3.0)[3]
     brake = fly([-1.0, 0.0], 10, speed=3.0)[3]
     assert coast == pytest.approx(3.0 * np.exp(-k), rel=0.01)
     assert brake == pytest.approx((3.0 + reverse / k) * np.exp(-k) - reverse / k, rel=0.01)
-    assert brake > 1.8  # braking hard for a second still leaves more than 60 % of the speed
+    assert brake > 2.0  # braking hard for a second still leaves two thirds of the speed
     # the rotation motor caps the spin at ROTATION_GEAR / DAMPING_THETA = 1.2 rad/s
     assert fly([0.0, 1.0], 50)[5] == pytest.approx(1.2, rel=0.01)
 

@@ -138,7 +138,7 @@ def test_wrong_or_corrupted_checkpoint_is_a_one_line_error(tiny_dataset, tmp_pat
     with pytest.raises(ValueError, match="not a horible-vrn"):
         torch.save({"weights": 1}, tmp_path / "other.pt")
         common.load_checkpoint(str(tmp_path / "other.pt"))
-    # a checkpoint made under other physics is refused; one that records none was made in world v2
+    # a checkpoint made under other physics is refused, and one that records none (world v2) too
     checkpoint = torch.load(f"{out}/checkpoint.pt", weights_only=True)
     assert checkpoint["physics"] == common.physics()
     torch.save({**checkpoint, "physics": {**common.physics(), "DAMPING_XY": 1.5}},
@@ -146,7 +146,9 @@ def test_wrong_or_corrupted_checkpoint_is_a_one_line_error(tiny_dataset, tmp_pat
     with pytest.raises(ValueError, match=re.escape("other physics: DAMPING_XY 1.5 (now 0.3)")):
         common.load_checkpoint(str(tmp_path / "world.pt"))
     torch.save({k: v for k, v in checkpoint.items() if k != "physics"}, tmp_path / "v2.pt")
-    assert common.load_checkpoint(str(tmp_path / "v2.pt"))["algorithm"] == "bc"
+    with pytest.raises(ValueError,
+                       match=re.escape("other physics: REVERSE_THRUST 0.15 (now 0.08)")):
+        common.load_checkpoint(str(tmp_path / "v2.pt"))
 
 
 def test_refined_vrn_sees_how_far_the_goal_is():

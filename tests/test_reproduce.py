@@ -7,6 +7,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
+import torch
 
 import common
 import reproduce
@@ -202,3 +203,23 @@ def test_a_failed_job_still_writes_the_table_then_exits_1(tmp_path, monkeypatch,
     assert "1 of 2 jobs did not finish" in str(exit_info.value)
     assert "1 jobs did not finish: bad" in capsys.readouterr().out
     assert "1 seed per row" in (tmp_path / "table1.md").read_text()
+
+
+def test_finished_files_made_in_another_world_are_refused(tmp_path, capsys):
+    """A dataset or run made under other physics must not be reused: one line, exit status 2."""
+    data_dir, results = tmp_path / "data", tmp_path / "results"
+    data_dir.mkdir()
+    np.savez(data_dir / "optimal.npz",
+             meta=json.dumps({"physics": {**common.physics(), "REVERSE_THRUST": 0.15}}))
+    np.savez(data_dir / "mediocre.npz", meta=json.dumps({"physics": common.physics()}))  # fine
+    run = results / "runs" / "bc-optimal-s0"
+    run.mkdir(parents=True)
+    (run / "results.json").write_text("{}")
+    torch.save({"algorithm": "bc"}, run / "checkpoint.pt")  # no record: world v2
+    with pytest.raises(SystemExit) as exit_info:
+        reproduce.main(reproduce.Args(preset="smoke", results=str(results),
+                                      data_dir=str(data_dir), workers=1))
+    assert exit_info.value.code == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and "(2 finished files so)" in error
+    assert "optimal.npz: it was made under other physics: REVERSE_THRUST 0.15 (now 0.08)" in error
