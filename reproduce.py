@@ -27,7 +27,6 @@ from dataclasses import dataclass, field
 from typing import ClassVar, Literal
 
 import numpy as np
-import torch
 
 import common
 
@@ -116,19 +115,21 @@ def build_jobs(args: Args) -> list[Job]:
 
 
 def other_physics(job: Job) -> str | None:
-    """Why a finished job's file must not be reused (None: it may): the dataset's `meta` or the
-    run's checkpoint.pt records other physics than the world's now."""
+    """Why a finished job's file must not be reused (None: it may): the dataset's `meta` records
+    other physics than the world's now (only `meta` is read: a full load_dataset is slow), or the
+    run's checkpoint.pt does not load (common.load_checkpoint: other physics, unreadable)."""
     if job.done_file.endswith(".npz"):
-        path = job.done_file
-        with np.load(path) as data:
+        with np.load(job.done_file) as data:
             recorded = json.loads(str(data["meta"])).get("physics") if "meta" in data else None
-    else:
-        path = os.path.join(os.path.dirname(job.done_file), "checkpoint.pt")
-        if not os.path.exists(path):
-            return None
-        recorded = torch.load(path, map_location="cpu", weights_only=True).get("physics")
-    mismatch = common.physics_mismatch(recorded)
-    return f"{path}: {mismatch}" if mismatch else None
+        mismatch = common.physics_mismatch(recorded)
+        return f"{job.done_file}: {mismatch}" if mismatch else None
+    path = os.path.join(os.path.dirname(job.done_file), "checkpoint.pt")
+    try:
+        if os.path.exists(path):
+            common.load_checkpoint(path)
+    except ValueError as error:
+        return str(error)
+    return None
 
 
 def run_job(job: Job) -> tuple[str, int, float]:
@@ -352,8 +353,8 @@ def main(args: Args) -> None:
         stale = [why for job in jobs
                  if os.path.exists(job.done_file) and (why := other_physics(job))]
         if stale:
-            common.exit_with_error(f"{stale[0]} ({len(stale)} finished files so): the world "
-                                   "changed since; give a fresh --results (and --data-dir)")
+            common.exit_with_error(f"{stale[0]} ({len(stale)} finished files so): they cannot be "
+                                   "reused; give a fresh --results (and --data-dir)")
         if args.dask:
             from dask.distributed import Client, LocalCluster
             cluster = (LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=False,

@@ -215,7 +215,8 @@ def test_finished_files_made_in_another_world_are_refused(tmp_path, capsys):
     run = results / "runs" / "bc-optimal-s0"
     run.mkdir(parents=True)
     (run / "results.json").write_text("{}")
-    torch.save({"algorithm": "bc"}, run / "checkpoint.pt")  # no record: world v2
+    torch.save({"format": common.CHECKPOINT_FORMAT, "algorithm": "bc"},
+               run / "checkpoint.pt")  # no physics record: world v2
     with pytest.raises(SystemExit) as exit_info:
         reproduce.main(reproduce.Args(preset="smoke", results=str(results),
                                       data_dir=str(data_dir), workers=1))
@@ -223,3 +224,5 @@ def test_finished_files_made_in_another_world_are_refused(tmp_path, capsys):
     error = capsys.readouterr().err
     assert error.count("\n") == 1 and "(2 finished files so)" in error
     assert "optimal.npz: it was made under other physics: REVERSE_THRUST 0.15 (now 0.08)" in error
+    assert reproduce.other_physics(reproduce.Job("bc-optimal-s0", [], str(run / "results.json"))) \
+        == f"{run / 'checkpoint.pt'}: it was made under other physics: REVERSE_THRUST 0.15 (now 0.08)"
