@@ -12,7 +12,7 @@ H steps), from the same z^I (`common.vrn_input`), and the LL sees the same featu
 LL sub-task, as the LL sees it (`ll_outcomes`): the sub-episode ends when the agent leaves the
 tile where the HL action began; every step earns the distance (tiles) it closed towards the
 sub-goal tile's centre, and entering the sub-goal tile adds exp(-(|v| / 12)^2) (|v| in tiles/s at
-that step: an arrival the next sub-goal can still turn from); gamma 0.95. Running out of the H
+that step: an arrival the next sub-goal can still turn from); gamma 0.98. Running out of the H
 steps does not end it (the critic bootstraps). A -1 for entering another tile was tried first:
 early on most tile changes are wrong, and SAC learned to stand still (mean speed 0.01 tiles/s
 after 100k steps). Without the progress term the LL, once its sub-goal was out of reach, kept
@@ -171,8 +171,9 @@ class Args:
     """LL transitions per SAC gradient step"""
     ll_buffer_size: int = 1_000_000
     """LL replay capacity"""
-    ll_gamma: float = 0.95
-    """discount of the LL sub-task"""
+    ll_gamma: float = 0.98
+    """discount of the LL sub-task (0.95 before 2026-12-16: over its LLs the prior-following HL
+    was nearer 0.85 and the HL rose past the mediocre level within some 5k steps, README)"""
     ll_arrival_speed: float = 12.0
     """the LL's reward for entering its sub-goal tile is exp(-(speed / this)^2), speed in tiles/s:
     an arrival that the next sub-goal can still turn from; 0 = a plain +1"""
