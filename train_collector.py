@@ -173,7 +173,7 @@ class Args:
     """LL replay capacity"""
     ll_gamma: float = 0.98
     """discount of the LL sub-task (0.95 before 2026-12-16: over its LLs the prior-following HL
-    was nearer 0.85 and the HL rose past the mediocre level within some 5k steps, README)"""
+    was nearer 0.85, 0.75-0.83, and at most one checkpoint fell in 0.65-0.75, README)"""
     ll_arrival_speed: float = 12.0
     """the LL's reward for entering its sub-goal tile is exp(-(speed / this)^2), speed in tiles/s:
     an arrival that the next sub-goal can still turn from; 0 = a plain +1"""
