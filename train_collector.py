@@ -27,7 +27,7 @@ reaches the goal) over up to --hl-n-step consecutive segments (n-step targets: 1
 lower, README), done only on reaching the goal.
 
 Every --checkpoint-every env steps, and every --rise-checkpoint-every in the HL's first stretch of
-learning (where its success climbs within some 20k steps and the mediocre checkpoint lies), it
+learning (where its success climbs from about 0.1 past 0.7 and the mediocre checkpoint lies), it
 saves `checkpoint_STEPS.pt` (loads with `common.load_policy`), evaluates it on setting 1 and
 rewrites `collector.json` (every checkpoint with its success) and `learning_curve.png`;
 `train_state.pt` (networks, optimisers, buffers, counters, RNG) lets `--resume` continue a stopped
@@ -88,8 +88,8 @@ class Args:
     """save a checkpoint and evaluate it on setting 1 every this many env steps"""
     rise_checkpoint_every: int = 2_500
     """also checkpoint every this many env steps in the HL's first --checkpoint-every env steps
-    of learning, where its success climbs from about 0 to 0.8: the mediocre checkpoint (nearest
-    --mediocre-success) lies there; 0 = none"""
+    of learning, where its success climbs from about 0.1 past 0.7 (run lg98-s0: 0.15 at 305k,
+    0.73 at 327.5k): the mediocre checkpoint (nearest --mediocre-success) lies there; 0 = none"""
     seed: int = 0
     """seed of the networks, the exploration and the episodes"""
     out: str | None = None
