@@ -111,6 +111,10 @@ def hl_segments(tiles: np.ndarray, episode_ends: np.ndarray, horizon: int = H) -
 PAD = CROP // 2
 NEIGHBOURS_8 = np.array([[0, 1], [1, 1], [1, 0], [1, -1], [0, -1], [-1, -1], [-1, 0], [-1, 1]])
 FEATURE_DIM = 17  # see ll_features
+TARGET_COLUMNS = slice(7, 9)  # the columns of ll_features that hold the target minus the position
+# ll_features towards the sub-goal of option o = those towards the start tile + SUBGOAL_SHIFTS[o]
+SUBGOAL_SHIFTS = np.zeros((NUM_OPTIONS, FEATURE_DIM), dtype=np.float32)
+SUBGOAL_SHIFTS[:, TARGET_COLUMNS] = DIRECTIONS
 
 
 @dataclass
@@ -814,9 +818,12 @@ class VRN(Network):
         centre = z[:, 1:2, CENTRE:CENTRE + 1, CENTRE:CENTRE + 1]
         relative = z[:, 1:2] - centre
         if self.residual:
-            return self.trunk(torch.cat([z[:, :1], relative, z[:, 2:]], dim=1))
-        distance = (centre / GRID).expand_as(relative)
-        return self.trunk(torch.cat([z[:, :1], relative / PRIOR_CLIP, distance, z[:, 2:]], dim=1))
+            x = torch.cat([z[:, :1], relative, z[:, 2:]], dim=1)
+        else:
+            distance = (centre / GRID).expand_as(relative)
+            x = torch.cat([z[:, :1], relative / PRIOR_CLIP, distance, z[:, 2:]], dim=1)
+        # channels-last: the layout in which oneDNN's CPU convolutions are fastest (same values)
+        return self.trunk(x.contiguous(memory_format=torch.channels_last))
 
     def forward(self, z):
         out = self.correction(self.features(z))[:, 0]
@@ -938,7 +945,8 @@ def polyak_update(target: nn.Module, online: nn.Module, tau: float) -> None:
 # ----------------------------------------------------------------------------------------------
 
 
-def _device(net: nn.Module) -> torch.device:
+def device_of(net: nn.Module) -> torch.device:
+    """The device that holds `net`'s parameters."""
     return next(net.parameters()).device
 
 
@@ -949,7 +957,7 @@ class FlatPolicy(Policy):
         self.net = net
 
     def act(self, obs: dict) -> np.ndarray:
-        device = _device(self.net)
+        device = device_of(self.net)
         features = torch.as_tensor(ll_features(obs["state"], obs["goal"], self.maps), device=device)
         z = (torch.as_tensor(vrn_input(obs["state"], self.maps), device=device)
              if self.net.uses_vrn_input else None)
@@ -962,7 +970,7 @@ def hierarchical_policy(hl: VRN, ll: GaussianMLP, imitation: VRN | None = None,
     """The Sect. 3.2 policy: HL = argmax of the VRN scores (constrained by an imitation model's
     Eq. (11) mask when given), LL = the mean of pi(a | s, z_sg)."""
     def choose_options(z: np.ndarray) -> np.ndarray:
-        z = torch.as_tensor(z, device=_device(hl))
+        z = torch.as_tensor(z, device=device_of(hl))
         with torch.no_grad():
             scores = hl.scores(z)
             if imitation is None:
@@ -971,7 +979,7 @@ def hierarchical_policy(hl: VRN, ll: GaussianMLP, imitation: VRN | None = None,
 
     def low_level(features: np.ndarray) -> np.ndarray:
         with torch.no_grad():
-            return ll.mean_action(torch.as_tensor(features, device=_device(ll))).cpu().numpy()
+            return ll.mean_action(torch.as_tensor(features, device=device_of(ll))).cpu().numpy()
 
     return HierarchicalPolicy(choose_options, low_level)
 
@@ -1074,11 +1082,12 @@ class HLData:
 
     Segment i covers transitions [h_i, h_{i+1}); its next HL input z^I_{h_{i+1}} is built from the
     `next_observation` of its last step, which is the next segment's first observation within an
-    episode and the episode's final state for its last segment.
+    episode and the episode's final state for its last segment. The LL terms of a batch of
+    segments are packed: only their real steps are evaluated, with no padding to H.
     """
 
-    steps: np.ndarray  # (S, H) transition indices of the segment, padded with its last index
-    mask: np.ndarray  # (S, H) bool, True for the segment's real steps
+    starts: np.ndarray  # (S,) index h_i of the segment's first transition
+    lengths: np.ndarray  # (S,) its number of transitions h_{i+1} - h_i, 1..H
     episodes: np.ndarray  # (S,) episode of each segment
     start_states: np.ndarray  # (S, 6) s_{h_i}
     end_states: np.ndarray  # (S, 6) s_{h_{i+1}}
@@ -1105,18 +1114,24 @@ class HLData:
         """(S, 4) prior values of each segment's start-tile N, E, S, W neighbours."""
         return _neighbours(self.maps.prior, self.start_tiles, DIRECTIONS, self.episodes)
 
-    def ll_inputs(self, index: np.ndarray):
-        """LL features under every option (B, O, H, 17), the actions (B, H, 2) and mask (B, H)."""
-        steps = self.steps[index]
-        b, h = steps.shape
-        subgoals = self.start_tiles[index][:, None, :] + DIRECTIONS[None]  # (B, O, 2)
-        states = np.broadcast_to(self.observations[steps][:, None], (b, NUM_OPTIONS, h, 6))
-        targets = np.broadcast_to(subgoals[:, :, None], (b, NUM_OPTIONS, h, 2))
-        episodes = np.broadcast_to(self.episodes[index][:, None, None], (b, NUM_OPTIONS, h))
-        features = ll_features(states.reshape(-1, 6), targets.reshape(-1, 2), self.maps,
-                               episodes.reshape(-1))
-        return (features.reshape(b, NUM_OPTIONS, h, FEATURE_DIM), self.actions[steps],
-                self.mask[index])
+    def ll_inputs(self, index: np.ndarray, options: np.ndarray | None = None):
+        """The LL terms of segments `index`, packed over their R real steps (no padding).
+
+        Returns the MLP inputs towards the sub-goal z_sg = start tile + direction of o, (R, O, 17)
+        under every option o, or (R, 17) under `options` (B,) alone; the actions (R, 2); and the
+        batch row of each step (R,), for summing the steps of each segment.
+        """
+        lengths = self.lengths[index]
+        rows = np.repeat(np.arange(len(index)), lengths)
+        first_row = np.repeat(np.cumsum(lengths) - lengths, lengths)
+        steps = self.starts[index][rows] + np.arange(len(rows)) - first_row
+        towards_start = ll_features(self.observations[steps], self.start_tiles[index][rows],
+                                    self.maps, self.episodes[index][rows])
+        if options is None:  # the features are built once; each option moves the target
+            features = towards_start[:, None] + SUBGOAL_SHIFTS[None]
+        else:
+            features = towards_start + SUBGOAL_SHIFTS[np.asarray(options)[rows]]
+        return features, self.actions[steps], rows
 
 
 def heuristic_labels(start_tiles, end_tiles, episodes, start_priors) -> np.ndarray:
@@ -1149,7 +1164,7 @@ def hl_dataset(data: dict, gamma: float = 0.99, horizon: int = H) -> HLData:
     bounds = np.append(starts, len(observations))
     lengths = np.diff(bounds)
     offsets = np.arange(horizon)
-    mask = offsets[None] < lengths[:, None]
+    mask = offsets[None] < lengths[:, None]  # (S, H) the real steps of each segment
     steps = starts[:, None] + np.minimum(offsets[None], lengths[:, None] - 1)
     last = bounds[1:] - 1
     discount_powers = np.where(mask, gamma ** offsets[None], 0.0)
@@ -1159,7 +1174,7 @@ def hl_dataset(data: dict, gamma: float = 0.99, horizon: int = H) -> HLData:
     end_states = next_observations[last]
     start_priors = _neighbours(maps.prior, start_tiles, DIRECTIONS, episodes)
     return HLData(
-        steps=steps, mask=mask, episodes=episodes, start_states=observations[starts],
+        starts=starts, lengths=lengths, episodes=episodes, start_states=observations[starts],
         end_states=end_states, start_tiles=start_tiles,
         rewards=(discount_powers * data["rewards"][steps]).sum(axis=1).astype(np.float32),
         discounts=(gamma ** lengths).astype(np.float32),
@@ -1170,13 +1185,12 @@ def hl_dataset(data: dict, gamma: float = 0.99, horizon: int = H) -> HLData:
         actions=data["actions"])
 
 
-def option_posterior(log_omega: torch.Tensor, log_pi: torch.Tensor, mask: torch.Tensor):
+def option_posterior(log_omega: torch.Tensor, log_likelihood: torch.Tensor) -> torch.Tensor:
     """Eq. (4) in log space: p(o | D_{h_i}) proportional to omega(o | z) prod_t pi(a_t | s_t, o).
 
-    log_omega (B, O), log_pi (B, O, L) per-step LL log-likelihoods, mask (B, L) real steps.
-    Padded steps contribute 0; a fully masked row returns exp(log_omega).
+    log_omega (B, O); log_likelihood (B, O): sum_t log pi(a_t | s_t, o) over the segment's steps
+    (0 for a segment without steps, which then gets exp(log_omega)).
     """
-    log_likelihood = torch.where(mask[:, None, :], log_pi, torch.zeros_like(log_pi)).sum(-1)
     # the shift cancels in Eq. (4); without it float32 rounds log_omega + (-1e5) to ~0.004
     log_likelihood = log_likelihood - log_likelihood.max(dim=-1, keepdim=True).values
     return torch.softmax(log_omega + log_likelihood, dim=-1)
@@ -1184,14 +1198,16 @@ def option_posterior(log_omega: torch.Tensor, log_pi: torch.Tensor, mask: torch.
 
 def segment_log_likelihoods(hl: VRN, ll: GaussianMLP, data: HLData, index: np.ndarray):
     """The terms of Eq. (4), (8), (9) for segments `index`, on the networks' device:
-    log omega(o | z^I_{h_i}) (B, O), log pi(a_t | s_t, o) per step (B, O, H) and the mask (B, H)."""
-    device = _device(hl)
-    features, actions, mask = data.ll_inputs(index)
+    log omega(o | z^I_{h_i}) (B, O) and sum_t log pi(a_t | s_t, o) over each segment (B, O)."""
+    device = device_of(hl)
+    features, actions, rows = data.ll_inputs(index)
     z = torch.as_tensor(data.z_start(index), device=device)
     log_omega = torch.log_softmax(hl.scores(z), dim=-1)
     log_pi = ll.log_prob(torch.as_tensor(actions, device=device)[:, None],
-                         torch.as_tensor(features, device=device))
-    return log_omega, log_pi, torch.as_tensor(mask, device=device)
+                         torch.as_tensor(features, device=device))  # (R, O), real steps only
+    log_likelihood = torch.zeros_like(log_omega).index_add(
+        0, torch.as_tensor(rows, device=device), log_pi)
+    return log_omega, log_likelihood
 
 
 def segment_posteriors(hl: VRN, ll: GaussianMLP, data: HLData, index: np.ndarray,

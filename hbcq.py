@@ -32,6 +32,22 @@ class Args(common.BCQArgs):
     """start Q from the stage-1 HL weights (as stage 2 does) instead of a random initialisation"""
 
 
+def hbcq_losses(q: common.VRN, target: common.VRN, imitation: common.VRN,
+                segments: common.HLData, labels: torch.Tensor, index: np.ndarray, args: Args):
+    """The losses of segments `index` with labels o-bar (B,): the Huber TD error of the labelled
+    option (Eq. 17) towards the target of Eq. (13)-(14), and the imitation model's cross-entropy.
+    Returns (td_loss, imitation_loss, Q(z^I, o-bar) (B,))."""
+    z, z_next, rewards, discounts, dones = common.hl_transitions(segments, index,
+                                                                 common.device_of(q))
+    with torch.no_grad():
+        y = common.bcq_target(q.scores(z_next), target.scores(z_next), imitation.scores(z_next),
+                              rewards, discounts, dones, args.threshold)  # Eq. (13)-(14)
+    q_labelled = q.scores(z).gather(1, labels[:, None])[:, 0]
+    td_loss = F.huber_loss(q_labelled, y, delta=args.kappa)  # Eq. (17)
+    imitation_loss = F.cross_entropy(imitation.scores(z), labels)  # the generative model
+    return td_loss, imitation_loss, q_labelled
+
+
 def main(args: Args) -> None:
     if args.eval_only:
         return common.eval_only(args, {ALGORITHM})
@@ -52,14 +68,8 @@ def main(args: Args) -> None:
 
     for iteration in trange(1, args.iterations + 1, desc=run.algorithm, mininterval=2):
         index = rng.integers(len(segments), size=args.batch_size)
-        z, z_next, rewards, discounts, dones = common.hl_transitions(segments, index, device)
-        with torch.no_grad():
-            y = common.bcq_target(q.scores(z_next), target.scores(z_next),
-                                  imitation.scores(z_next), rewards, discounts, dones,
-                                  args.threshold)  # Eq. (13)-(14)
-        q_labelled = q.scores(z).gather(1, labels[index, None])[:, 0]
-        td_loss = F.huber_loss(q_labelled, y, delta=args.kappa)  # Eq. (17)
-        imitation_loss = F.cross_entropy(imitation.scores(z), labels[index])  # generative model
+        td_loss, imitation_loss, q_labelled = hbcq_losses(q, target, imitation, segments,
+                                                          labels[index], index, args)
         optimizer.zero_grad()
         (td_loss + imitation_loss).backward()
         optimizer.step()

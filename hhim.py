@@ -36,6 +36,21 @@ class Args(common.VRNArgs):
     """Adam learning rate of both levels"""
 
 
+def hhim_losses(hl: common.VRN, ll: common.GaussianMLP, segments: common.HLData,
+                index: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+    """The losses of segments `index`: the HL cross-entropy to the labels o-bar (Eq. 15) and the
+    LL negative log-likelihood of each segment's actions towards the sub-goal of its label,
+    summed over its steps (Eq. 16); both averaged over the segments."""
+    device = common.device_of(hl)
+    labels = segments.labels[index]
+    z = torch.as_tensor(segments.z_start(index), device=device)
+    hl_loss = F.cross_entropy(hl.scores(z), torch.as_tensor(labels, device=device))  # Eq. (15)
+    features, actions, _ = segments.ll_inputs(index, options=labels)  # sub-goal of o-bar
+    log_pi = ll.log_prob(torch.as_tensor(actions, device=device),
+                         torch.as_tensor(features, device=device))  # (R,), real steps only
+    return hl_loss, -log_pi.sum() / len(index)  # Eq. (16)
+
+
 def main(args: Args) -> None:
     if args.eval_only:
         return common.eval_only(args, {ALGORITHM})
@@ -43,7 +58,6 @@ def main(args: Args) -> None:
     common.seed_everything(args.seed)
     device = common.train_device(args)
     segments = common.hl_dataset(common.load_dataset_or_exit(args.dataset))
-    labels = torch.as_tensor(segments.labels, device=device)
 
     hl = common.VRN(residual=args.vrn_residual).to(device)
     ll = common.GaussianMLP().to(device)
@@ -52,14 +66,7 @@ def main(args: Args) -> None:
 
     for iteration in trange(1, args.iterations + 1, desc=run.algorithm, mininterval=2):
         index = rng.integers(len(segments), size=args.batch_size)
-        z = torch.as_tensor(segments.z_start(index), device=device)
-        hl_loss = F.cross_entropy(hl.scores(z), labels[index])  # Eq. (15)
-        features, actions, mask = segments.ll_inputs(index)
-        labelled = features[np.arange(len(index)), segments.labels[index]]  # sub-goal of o-bar
-        log_pi = ll.log_prob(torch.as_tensor(actions, device=device),
-                             torch.as_tensor(labelled, device=device))
-        mask = torch.as_tensor(mask, device=device)
-        ll_loss = -torch.where(mask, log_pi, 0.0).sum(-1).mean()  # Eq. (16), per segment
+        hl_loss, ll_loss = hhim_losses(hl, ll, segments, index)
         optimizer.zero_grad()
         (hl_loss + ll_loss).backward()
         optimizer.step()

@@ -48,6 +48,19 @@ class Args(common.VRNArgs):
     """size of the fixed random subset of segments on which the option recovery is measured"""
 
 
+def em_losses(hl: common.VRN, ll: common.GaussianMLP, segments: common.HLData,
+              index: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """One EM iteration's losses on segments `index`: the E-step's posteriors (Eq. 4, under the
+    current parameters Theta^old, without gradient), the HL loss (Eq. 8) and the LL loss (Eq. 9)
+    they weight. Returns (hl_loss, ll_loss, posterior)."""
+    log_omega, log_likelihood = common.segment_log_likelihoods(hl, ll, segments, index)
+    with torch.no_grad():
+        posterior = common.option_posterior(log_omega, log_likelihood)  # Eq. (4), Theta^old
+    hl_loss = -(posterior * log_omega).sum(-1).mean()  # Eq. (8)
+    ll_loss = -(posterior * log_likelihood).sum(-1).mean()  # Eq. (9)
+    return hl_loss, ll_loss, posterior
+
+
 def option_recovery(hl: common.VRN, ll: common.GaussianMLP, segments: common.HLData,
                     index: np.ndarray) -> dict:
     """Diagnostics: agreement of the posterior's argmax (Eq. 4) with the expert's HL actions."""
@@ -81,12 +94,7 @@ def main(args: Args) -> None:
 
     for iteration in trange(1, args.iterations + 1, desc=run.algorithm, mininterval=2):
         index = rng.integers(len(segments), size=args.batch_size)  # Alg. 2, l. 3
-        log_omega, log_pi, mask = common.segment_log_likelihoods(hl, ll, segments, index)
-        with torch.no_grad():
-            posterior = common.option_posterior(log_omega, log_pi, mask)  # Eq. (4), Theta^old
-        hl_loss = -(posterior * log_omega).sum(-1).mean()  # Eq. (8)
-        segment_log_pi = torch.where(mask[:, None], log_pi, 0.0).sum(-1)  # (B, O)
-        ll_loss = -(posterior * segment_log_pi).sum(-1).mean()  # Eq. (9)
+        hl_loss, ll_loss, posterior = em_losses(hl, ll, segments, index)  # Alg. 2, l. 3-8
         optimizer_hl.zero_grad()
         optimizer_ll.zero_grad()
         (hl_loss + ll_loss).backward()

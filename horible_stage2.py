@@ -100,6 +100,22 @@ def plot_q_fit(path: str, target: np.ndarray, predicted: np.ndarray, r2: float) 
     plt.close(fig)
 
 
+def td_loss(q: common.VRN, target: common.VRN, omega: common.VRN, segments: common.HLData,
+            posteriors: torch.Tensor, index: np.ndarray, args: Args):
+    """The loss of Eq. (12) on segments `index`: the Huber TD error of Eq. (13) of every option,
+    weighted by its posterior (B, O), towards the target of the allowed next option (Eq. 14).
+    Returns (loss, Q(z^I_{h_i}, .) (B, O))."""
+    z, z_next, rewards, discounts, dones = common.hl_transitions(segments, index,
+                                                                 common.device_of(q))
+    with torch.no_grad():
+        y = common.bcq_target(q.scores(z_next), target.scores(z_next), omega.scores(z_next),
+                              rewards, discounts, dones, args.threshold)  # Eq. (13)-(14)
+    q_values = q.scores(z)
+    td = F.huber_loss(q_values, y[:, None].expand_as(q_values), reduction="none",
+                      delta=args.kappa)  # Eq. (13)
+    return (posteriors * td).sum(-1).mean(), q_values  # Eq. (12)
+
+
 def main(args: Args) -> None:
     if args.eval_only:
         return common.eval_only(args, {ALGORITHM})
@@ -124,14 +140,7 @@ def main(args: Args) -> None:
 
     for iteration in trange(1, args.iterations + 1, desc=run.algorithm, mininterval=2):
         index = train_index[rng.integers(len(train_index), size=args.batch_size)]  # Alg. 2, l. 15
-        z, z_next, rewards, discounts, dones = common.hl_transitions(segments, index, device)
-        with torch.no_grad():
-            y = common.bcq_target(q.scores(z_next), target.scores(z_next), omega.scores(z_next),
-                                  rewards, discounts, dones, args.threshold)  # Eq. (13)-(14)
-        q_values = q.scores(z)
-        td = F.huber_loss(q_values, y[:, None].expand_as(q_values), reduction="none",
-                          delta=args.kappa)  # Eq. (13)
-        loss = (posteriors[index] * td).sum(-1).mean()  # Eq. (12)
+        loss, q_values = td_loss(q, target, omega, segments, posteriors[index], index, args)
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()  # Alg. 2, l. 16

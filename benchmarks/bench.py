@@ -1,6 +1,6 @@
 """Throughput of the maze world, the expert collector, evaluation and the training steps.
 
-    python benchmarks/bench.py                 # about 1-2 minutes on 2 CPU cores
+    python benchmarks/bench.py                 # about 3 minutes on 2 CPU cores
     python benchmarks/bench.py --out bench.json
 
 Measures, in one process and on the same model:
@@ -14,21 +14,27 @@ Measures, in one process and on the same model:
       best round, so that load from other jobs on the machine skews them alike;
   (d) the time to collect with the optimal expert (`collect_data.collect`, 1 rollout per
       setting-1 pair: 300 episodes), also per 1k transitions;
-  (e) the time of one three-setting evaluation of the optimal expert (`common.evaluate_settings`,
-      10 episodes per layout: 360 episodes);
-  (f) gradient steps/s of the networks of `bc.py --arch mlp` (common.GaussianMLP) and
-      `bc.py --arch vrn` (common.BCVRN), Adam, batch 256, the batch built as bc.py builds it
-      (features gathered, z^I computed per batch) from the dataset when it exists, else random
-      tensors; and, when td3_bc.py is present, one TD3+BC iteration with its networks
-      (td3_bc.Critic, common.DeterministicMLP) and default Args. The training steps run on
-      `--torch-threads` threads (1 by default: steadier on a shared machine);
+  (e) the time of one three-setting evaluation (`common.evaluate_settings`, 10 episodes per
+      layout: 360 episodes) of the committed optimal collector and of an untrained (failing)
+      hierarchical policy;
+  (f) the compute bound of every training loop (bc.py --arch mlp / vrn, td3_bc.py, hhim.py,
+      horible_stage1.py, horible_stage2.py, hbcq.py, and train_collector.py's SAC and DQN
+      updates), one iteration as the script runs it, on the dataset when it exists (else a
+      small scripted collection): the FLOPs of one iteration (torch's flop counter, forward and
+      backward), iterations/s, the achieved GFLOP/s and its ratio to a dense float32 matmul of
+      the loop's largest shape, measured in the same run on the same threads
+      (`--torch-threads`, 1 by default: one thread is what reproduce.py gives each job);
   (g) train_collector.py with its default Args, both levels learning from the start: env steps/s
       and gradient updates/s (SAC + DQN) over `--collector-steps` lockstep steps, and the same
-      loop with no updates (the acting and storing alone), as the baseline of the ratio.
+      loop with no updates (the acting and storing alone), as the baseline of the ratio;
+  (h) from (e) and (f): the estimated minutes of each job of `reproduce.py --preset paper`
+      (its iterations at (f)'s rate, its evaluations between (e)'s two costs), and of the
+      preset's seeds on both datasets spread over the machine's cores.
 """
 
 from __future__ import annotations
 
+import copy
 import json
 import os
 import platform
@@ -53,7 +59,7 @@ import env_pointmaze  # noqa: E402
 @dataclass
 class Args:
     RANGES: ClassVar[dict] = {"seconds": common.POSITIVE, "rounds": common.AT_LEAST_1,
-                              "train_steps": common.AT_LEAST_1,
+                              "seconds_per_loop": common.POSITIVE,
                               "collector_steps": common.AT_LEAST_1,
                               "torch_threads": common.NON_NEGATIVE,
                               "batch_size": common.AT_LEAST_1, "seed": common.NON_NEGATIVE}
@@ -62,19 +68,21 @@ class Args:
     rounds: int = 8
     """rounds of the interleaved measurements (a, b); each figure is its best round"""
     dataset: str = os.path.join(ROOT, "optimal.npz")
-    """dataset whose batches feed the training steps (random tensors when it does not exist)"""
-    train_steps: int = 300
-    """gradient steps timed per network (after 10 warm-up steps)"""
+    """dataset whose batches feed the training loops (a small scripted collection when it does
+    not exist)"""
+    seconds_per_loop: float = 3.0
+    """wall time over which each training loop's iterations/s is measured (f)"""
     collector_steps: int = 200
     """lockstep steps of train_collector.py's loop timed in (g), with and without updates"""
     torch_threads: int = 1
-    """torch threads of the training steps (0: torch's default); 1 is steadier on a shared box"""
+    """torch threads of the evaluations and training loops (0: torch's default); 1 is what
+    reproduce.py gives each job"""
     batch_size: int = 256
-    """batch of the training steps"""
+    """batch of the BC, TD3+BC, HHIM and stage-1 loops (stage 2 and HBCQ keep their own)"""
     seed: int = 0
     """seed of the random actions, the collection and the evaluation"""
     skip_collect: bool = False
-    """skip (d) and (e), the collection and evaluation timings"""
+    """skip (d), (e) and (h): the collection and evaluation timings, and the estimates"""
     out: str | None = None
     """also write the figures as JSON to this path"""
 
@@ -171,122 +179,262 @@ def bench_collect(seed: int) -> dict:
 
 
 def bench_evaluate(seed: int) -> dict:
-    start = time.perf_counter()
-    results = common.evaluate_settings(collect_data.expert("optimal", seed), 10, seed)
-    seconds = time.perf_counter() - start
-    episodes = sum(len(r["successes"]) for r in results.values())
-    steps = sum(sum(r["lengths"]) for r in results.values())
-    return {"evaluate_episodes": episodes, "evaluate_env_steps": steps, "evaluate_s": seconds,
-            "evaluate_success_rates": {s: r["success_rate"] for s, r in results.items()}}
-
-
-def _batches(args: Args):
-    """index -> (features, next_features, z or None, actions, rewards, not_dones), built as the
-    training scripts build their batches (features precomputed, z^I computed per batch)."""
-    if os.path.isfile(args.dataset):
-        data = common.load_dataset(args.dataset)
-        maps = common.dataset_maps(data)
-        observations, episodes = data["observations"], data["episode_ids"]
-        features = torch.as_tensor(common.ll_features(observations, data["goals"], maps, episodes))
-        next_features = torch.as_tensor(common.ll_features(data["next_observations"], data["goals"],
-                                                           maps, episodes))
-        actions, rewards = torch.as_tensor(data["actions"]), torch.as_tensor(data["rewards"])
-        not_dones = torch.as_tensor(1.0 - data["terminals"].astype(np.float32))
-
-        def batch(index, need_z):
-            z = (torch.as_tensor(common.vrn_input(observations[index], maps, episodes[index]))
-                 if need_z else None)
-            index = torch.as_tensor(index)
-            return (features[index], next_features[index], z, actions[index], rewards[index],
-                    not_dones[index])
-
-        return batch, len(actions), f"{os.path.basename(args.dataset)} ({len(actions)} transitions)"
-    generator = torch.Generator().manual_seed(args.seed)
-    n = 100_000
-    features = torch.randn(n, common.FEATURE_DIM, generator=generator)
-    next_features = torch.randn(n, common.FEATURE_DIM, generator=generator)
-    z = torch.randn(n, 6, common.CROP, common.CROP, generator=generator)
-    actions = torch.rand(n, 2, generator=generator) * 2 - 1
-    rewards, not_dones = -torch.ones(n), torch.ones(n)
-
-    def batch(index, need_z):
-        index = torch.as_tensor(index)
-        return (features[index], next_features[index], z[index] if need_z else None,
-                actions[index], rewards[index], not_dones[index])
-
-    return batch, n, "random tensors (no dataset found)"
-
-
-def _bc_step(make, batch):
-    """One bc.py gradient step: Gaussian max likelihood with Adam."""
-    net = make()
-    optimizer = torch.optim.Adam(net.parameters(), lr=3e-4)
-
-    def step(index):
-        features, _, z, actions, _, _ = batch(index, net.uses_vrn_input)
-        loss = -net.log_prob(actions, features, z).mean()
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-
-    return step
-
-
-def _td3_bc_step(batch):
-    """One td3_bc.py iteration: `td3_bc.TD3BC.update` with its default Args (a clipped
-    double-Q critic update, every `policy_delay`-th iteration the actor and targets)."""
-    import td3_bc
-
-    agent = td3_bc.TD3BC(td3_bc.Args(), torch.zeros(common.FEATURE_DIM),
-                         torch.ones(common.FEATURE_DIM))
-    count = {"iteration": 0}
-    keys = ("features", "next_features", "z", "actions", "rewards", "not_dones")
-
-    def step(index):
-        count["iteration"] += 1
-        agent.update(dict(zip(keys, batch(index, False))), count["iteration"])
-
-    return step
-
-
-def bench_train(args: Args) -> dict:
-    if args.torch_threads > 0:
-        torch.set_num_threads(args.torch_threads)
-    torch.manual_seed(args.seed)
-    batch, n, source = _batches(args)
-    rng = np.random.default_rng(args.seed)
-    result = {"train_source": source, "torch_threads": torch.get_num_threads()}
-    steps = {"bc_mlp": lambda: _bc_step(common.GaussianMLP, batch),
-             "bc_vrn": lambda: _bc_step(common.BCVRN, batch)}
-    if os.path.isfile(os.path.join(ROOT, "td3_bc.py")):
-        steps["td3_bc"] = lambda: _td3_bc_step(batch)
-    for name in ("bc_mlp", "bc_vrn", "td3_bc"):
-        result[f"{name}_it_per_s"] = None
-        if name not in steps:
-            continue
-        try:
-            step = steps[name]()
-            for _ in range(10):  # warm-up
-                step(rng.integers(n, size=args.batch_size))
-            start = time.perf_counter()
-            for _ in range(args.train_steps):
-                step(rng.integers(n, size=args.batch_size))
-            result[f"{name}_it_per_s"] = args.train_steps / (time.perf_counter() - start)
-        except Exception as error:  # a script changed under us: report, keep the other figures
-            print(f"{name}: failed ({type(error).__name__}: {error})")
+    """(e) One three-setting evaluation (10 episodes per layout: 360) of the committed optimal
+    collector (an expert with the learners' kinds of network) and of an untrained hierarchical
+    policy, which fails nearly always and so runs every episode to the time limit."""
+    torch.manual_seed(seed)
+    policies = {"expert": common.load_policy(os.path.join(ROOT, "collectors", "optimal.pt")),
+                "failing": common.hierarchical_policy(common.VRN().eval(),
+                                                      common.GaussianMLP().eval())}
+    result = {}
+    for name, policy in policies.items():
+        start = time.perf_counter()
+        outcome = common.evaluate_settings(policy, 10, seed)
+        seconds = time.perf_counter() - start
+        steps = sum(sum(r["lengths"]) for r in outcome.values())
+        result[f"evaluate_{name}"] = {
+            "episodes": sum(len(r["successes"]) for r in outcome.values()), "env_steps": steps,
+            "seconds": seconds, "env_steps_per_s": steps / seconds,
+            "success_rates": {s: r["success_rate"] for s, r in outcome.items()}}
     return result
 
 
-def bench_collector(args: Args) -> dict:
+# ----------------------------------------------------------------------------------------------
+# (f) The compute bound of every training loop
+# ----------------------------------------------------------------------------------------------
+
+
+def _training_data(args: Args) -> tuple[dict, str]:
+    """The dataset whose batches feed the loops: --dataset, or a small scripted collection."""
+    if os.path.isfile(args.dataset):
+        return common.load_dataset(args.dataset), os.path.basename(args.dataset)
+    print(f"    {args.dataset} not found: a scripted collection of 300 episodes stands in")
+    data = collect_data.collect(collect_data.Args(rollouts_per_pair=1, seed=args.seed,
+                                                  collector="scripted"))
+    return data, "a scripted collection (300 episodes)"
+
+
+def _conv_shape(batch: int) -> tuple[int, int, int]:
+    """The matmul of the VRN's widest 3x3 convolution as im2col: (B * 49, 9 C) @ (9 C, C)."""
+    c = common.VRN_CHANNELS
+    return batch * common.CROP**2, 9 * c, c
+
+
+def _loops(args: Args, data: dict) -> dict:
+    """name -> (make, matmul shape): `make()` builds the networks and returns `step(rng)`, one
+    iteration of the script's loop (batch, losses, backward, optimiser steps); the shape
+    (M, K, N) of a dense matmul like the loop's largest, its reference."""
+    import hbcq
+    import hhim
+    import horible_stage1
+    import horible_stage2
+    import td3_bc
+
+    b = args.batch_size
+    maps = common.dataset_maps(data)
+    observations, episodes = data["observations"], data["episode_ids"]
+    features = common.ll_features(observations, data["goals"], maps, episodes)
+    next_features = common.ll_features(data["next_observations"], data["goals"], maps, episodes)
+    actions = torch.as_tensor(data["actions"])
+    segments = common.hl_dataset(data)
+    real_steps = float(segments.lengths.mean())
+
+    def bc(arch):  # bc.py's loop
+        def make():
+            net = common.GaussianMLP() if arch == "mlp" else common.BCVRN()
+            optimizer = torch.optim.Adam(net.parameters(), lr=3e-4)
+
+            def step(rng):
+                index = rng.integers(len(actions), size=b)
+                z = (torch.as_tensor(common.vrn_input(observations[index], maps, episodes[index]))
+                     if net.uses_vrn_input else None)
+                loss = -net.log_prob(actions[index], torch.as_tensor(features[index]), z).mean()
+                optimizer.zero_grad()
+                loss.backward()
+                optimizer.step()
+            return step
+        return make
+
+    def td3():  # td3_bc.py's loop
+        tensors = {"features": torch.as_tensor(features),
+                   "next_features": torch.as_tensor(next_features), "actions": actions,
+                   "rewards": torch.as_tensor(data["rewards"]),
+                   "not_dones": torch.as_tensor(1.0 - data["terminals"].astype(np.float32))}
+        agent = td3_bc.TD3BC(td3_bc.Args(), torch.as_tensor(features.mean(axis=0)),
+                             torch.as_tensor(features.std(axis=0) + 1e-3))
+        count = [0]
+
+        def step(rng):
+            count[0] += 1
+            index = torch.as_tensor(rng.integers(len(features), size=b))
+            agent.update({k: v[index] for k, v in tensors.items()}, count[0])
+        return step
+
+    def two_level(losses_of):  # hhim.py's and horible_stage1.py's loops
+        def make():
+            hl, ll = common.VRN(), common.GaussianMLP()
+            optimizers = [torch.optim.Adam(net.parameters(), lr=3e-4) for net in (hl, ll)]
+
+            def step(rng):
+                losses = losses_of(hl, ll, segments, rng.integers(len(segments), size=b))
+                for optimizer in optimizers:
+                    optimizer.zero_grad()
+                (losses[0] + losses[1]).backward()
+                for optimizer in optimizers:
+                    optimizer.step()
+            return step
+        return make
+
+    def refinement(script):  # horible_stage2.py's and hbcq.py's loops (their default Args)
+        bcq_args = script.Args()
+
+        def make():
+            q, omega = common.VRN(), common.VRN()
+            target = copy.deepcopy(q).requires_grad_(False)
+            optimizer = torch.optim.Adam(q.parameters(), lr=bcq_args.learning_rate)
+            if script is hbcq:  # the imitation model learns beside Q
+                optimizer.add_param_group({"params": list(omega.parameters())})
+                labels = torch.as_tensor(segments.labels)
+            else:  # stage 2's omega is frozen, its posteriors computed once
+                omega.requires_grad_(False)
+                posteriors = torch.full((len(segments), common.NUM_OPTIONS),
+                                        1.0 / common.NUM_OPTIONS)
+
+            def step(rng):
+                index = rng.integers(len(segments), size=bcq_args.batch_size)
+                if script is hbcq:
+                    td, imitation, _ = hbcq.hbcq_losses(q, target, omega, segments,
+                                                        labels[index], index, bcq_args)
+                    loss = td + imitation
+                else:
+                    loss, _ = horible_stage2.td_loss(q, target, omega, segments,
+                                                     posteriors[index], index, bcq_args)
+                optimizer.zero_grad()
+                loss.backward()
+                optimizer.step()
+                common.polyak_update(target, q, bcq_args.tau)
+            return step
+        return make, _conv_shape(bcq_args.batch_size)
+
+    hidden = common.HIDDEN
+    loops = {
+        "bc": (bc("mlp"), (b, hidden, hidden)),
+        "bc_vrn": (bc("vrn"), _conv_shape(b)),
+        "td3_bc": (td3, (b, hidden, hidden)),
+        "hhim": (two_level(hhim.hhim_losses), _conv_shape(b)),
+        "stage1": (two_level(lambda *a: horible_stage1.em_losses(*a)[:2]),
+                   (round(b * real_steps * common.NUM_OPTIONS), hidden, hidden)),
+        "stage2": refinement(horible_stage2),
+        "hbcq": refinement(hbcq),
+    }
+    loops.update(_collector_loops(args))
+    return loops
+
+
+def _collector_loops(args: Args) -> dict:
+    """train_collector.py's SAC update of the LL and its double-DQN update of the HL, on replays
+    filled by its own loop."""
+    collector = _filled_collector(args)
+    collector_args = collector.args
+
+    def sac():
+        def step(rng):
+            collector.sac.update(collector.tensors(collector.ll_replay.sample(
+                collector.rng, collector_args.ll_batch_size)))
+        return step
+
+    def dqn():
+        return lambda rng: collector.update_hl()
+
+    return {"collector_sac": (sac, (collector_args.ll_batch_size, collector_args.ll_hidden,
+                                    collector_args.ll_hidden)),
+            "collector_dqn": (dqn, _conv_shape(collector_args.hl_batch_size))}
+
+
+def matmul_gflops(shape: tuple[int, int, int], seconds: float, rounds: int = 3) -> float:
+    """GFLOP/s of a dense float32 (M, K) @ (K, N) matmul, the best of `rounds`."""
+    m, k, n = shape
+    generator = torch.Generator().manual_seed(0)
+    a, b = torch.randn(m, k, generator=generator), torch.randn(k, n, generator=generator)
+    best = 0.0
+    for _ in range(rounds):
+        count, elapsed, _ = _timed_loop(lambda c: [a @ b for _ in range(c)], seconds / rounds, 4)
+        best = max(best, 2 * m * k * n * count / elapsed / 1e9)
+    return best
+
+
+def bench_compute(args: Args) -> dict:
+    """(f) Per loop: the FLOPs of one iteration (torch's flop counter: matmuls and
+    convolutions, forward and backward), iterations/s on `--torch-threads` threads, the achieved
+    GFLOP/s, and their ratio to a dense float32 matmul of the loop's largest shape measured
+    here too."""
+    from torch.utils.flop_counter import FlopCounterMode
+    torch.set_flush_denormal(True)  # as horible_stage1.py
+    data, source = _training_data(args)
+    result = {"train_source": source, "torch_threads": torch.get_num_threads(), "loops": {}}
+    for name, (make, shape) in _loops(args, data).items():
+        torch.manual_seed(args.seed)
+        rng = np.random.default_rng(args.seed)
+        step = make()
+        for _ in range(3):  # warm-up
+            step(rng)
+        with FlopCounterMode(display=False) as counter:
+            step(rng)
+        count, elapsed, _ = _timed_loop(lambda c: [step(rng) for _ in range(c)],
+                                        args.seconds_per_loop, 1)
+        flops = counter.get_total_flops()
+        reference = matmul_gflops(shape, 1.0)
+        achieved = flops * count / elapsed / 1e9
+        result["loops"][name] = {"gflop_per_iteration": flops / 1e9,
+                                 "iterations_per_s": count / elapsed, "gflop_per_s": achieved,
+                                 "matmul_shape": list(shape), "matmul_gflop_per_s": reference,
+                                 "ratio": achieved / reference}
+        print(f"    {name}: {count / elapsed:.1f} it/s, {achieved:.1f} GFLOP/s", flush=True)
+    return result
+
+
+# (h) reproduce.py's job -> the loop of (f) that it runs
+JOB_LOOPS = {"hhim_init": "hhim", "bc": "bc", "bc_vrn": "bc_vrn", "td3_bc": "td3_bc",
+             "hhim": "hhim", "stage1": "stage1", "stage1_init": "stage1",
+             "horible_vrn": "stage2", "hbcq": "hbcq"}
+
+
+def paper_estimates(figures: dict, cores: int) -> dict:
+    """(h) Minutes of each job of one seed and dataset of `reproduce.py --preset paper`: its
+    iterations at the loop's rate of (f), plus its evaluations at (e)'s expert cost (low) and
+    failing-policy cost (high); and the preset's seeds x 2 datasets over `cores` workers."""
+    import reproduce
+    seeds, iterations, evaluations, _ = reproduce.PRESETS["paper"]
+    kinds = {"hhim_init": "init", **{name: kind for name, _, kind, _ in reproduce.ROWS.values()}}
+    evaluation_s = [figures[f"evaluate_{p}"]["seconds"] for p in ("expert", "failing")]
+    jobs = {}
+    for job, loop in JOB_LOOPS.items():
+        train_min = iterations[kinds[job]] / figures["loops"][loop]["iterations_per_s"] / 60
+        jobs[job] = {"iterations": iterations[kinds[job]], "train_min": train_min,
+                     "min_low": train_min + evaluations * evaluation_s[0] / 60,
+                     "min_high": train_min + evaluations * evaluation_s[1] / 60}
+    runs = seeds * len(reproduce.DATASETS)
+    return {"jobs": jobs, "seeds": seeds, "cores": cores,
+            "preset_h_low": runs * sum(j["min_low"] for j in jobs.values()) / cores / 60,
+            "preset_h_high": runs * sum(j["min_high"] for j in jobs.values()) / cores / 60}
+
+
+def _filled_collector(args: Args):
+    """train_collector.py's Collector with its default Args, both levels learning from the start,
+    its replays filled by its own loop."""
     import train_collector
-    if args.torch_threads > 0:
-        torch.set_num_threads(args.torch_threads)
     collector_args = train_collector.Args(seed=args.seed, hl_learning_starts=0,
                                           ll_learning_starts=0)
     collector = train_collector.Collector(collector_args, torch.device("cpu"))
     collector.start_episodes()
-    while collector.hl_replay.size < collector_args.hl_batch_size:  # fill both replays
+    while collector.hl_replay.size < collector_args.hl_batch_size:
         collector.step()
+    return collector
+
+
+def bench_collector(args: Args) -> dict:
+    collector = _filled_collector(args)
+    collector_args = collector.args
     result = {}
     for name, learn in (("collector_act_only", False), ("collector", True)):
         steps, updates = collector.env_steps, collector.ll_gradient_steps + collector.hl_gradient_steps
@@ -306,6 +454,8 @@ def bench_collector(args: Args) -> dict:
 def main(args: Args) -> dict:
     if args.out:
         common.check_writable(args.out, "--out")
+    if args.torch_threads > 0:
+        torch.set_num_threads(args.torch_threads)
     figures: dict = {"python": platform.python_version(), "mujoco": mujoco.__version__,
                      "torch": torch.__version__, "cpus": os.cpu_count()}
     t0 = time.perf_counter()
@@ -317,10 +467,12 @@ def main(args: Args) -> dict:
         figures.update(bench_collect(args.seed))
         print("(e) evaluate ...", flush=True)
         figures.update(bench_evaluate(args.seed))
-    print("(f) training steps ...", flush=True)
-    figures.update(bench_train(args))
+    print("(f) training loops ...", flush=True)
+    figures.update(bench_compute(args))
     print("(g) train_collector.py ...", flush=True)
     figures.update(bench_collector(args))
+    if not args.skip_collect:
+        figures["paper_estimates"] = paper_estimates(figures, len(os.sched_getaffinity(0)))
     figures["total_s"] = time.perf_counter() - t0
 
     def per_s(key):
@@ -342,23 +494,15 @@ def main(args: Args) -> dict:
              f"({figures['collect_transitions']} transitions)",
              f"{figures['collect_s']:.1f} s, {figures['collect_s_per_1k_transitions']:.3f} s/1k "
              f"transitions, success {figures['collect_success_rate']:.3f}"),
-            (f"(e) evaluate_settings, {figures['evaluate_episodes']} episodes "
-             f"({figures['evaluate_env_steps']} steps)",
-             f"{figures['evaluate_s']:.1f} s, success " + " ".join(
-                 f"s{s}={r:.3f}" for s, r in figures["evaluate_success_rates"].items())),
         ]
-    present = os.path.isfile(os.path.join(ROOT, "td3_bc.py"))
-
-    def rate(name):
-        value = figures[f"{name}_it_per_s"]
-        return (f"{value:.1f} it/s" if value is not None
-                else "not present" if name == "td3_bc" and not present else "failed")
-
+        for name in ("expert", "failing"):
+            e = figures[f"evaluate_{name}"]
+            rows.append((f"(e) evaluate_settings, {name}: {e['episodes']} episodes "
+                         f"({e['env_steps']} steps)",
+                         f"{e['seconds']:.1f} s, {e['env_steps_per_s']:,.0f} env steps/s, "
+                         "success " + " ".join(f"s{s}={r:.3f}"
+                                               for s, r in e["success_rates"].items())))
     rows += [
-        (f"(f) bc.py --arch mlp (GaussianMLP, batch {args.batch_size})", rate("bc_mlp")),
-        (f"    bc.py --arch vrn (BCVRN, batch {args.batch_size})", rate("bc_vrn")),
-        (f"    td3_bc.py (actor + twin critic, batch {args.batch_size})", rate("td3_bc")),
-        ("    batches from", f"{figures['train_source']}, {figures['torch_threads']} torch threads"),
         (f"(g) train_collector.py, {figures['collector_num_envs']} envs, SAC + DQN updates",
          f"{figures['collector_env_steps_per_s']:.0f} env steps/s, "
          f"{figures['collector_updates_per_s']:.1f} updates/s"),
@@ -372,6 +516,24 @@ def main(args: Args) -> dict:
           f"torch {figures['torch']}, {figures['cpus']} CPUs)")
     for name, value in rows:
         print(f"{name:<{width}}  {value}")
+    print(f"\n(f) training loops on {figures['torch_threads']} thread(s), batches from "
+          f"{figures['train_source']}")
+    print("| loop | GFLOP / iteration | iterations/s | GFLOP/s | matmul (M, K, N) | its GFLOP/s "
+          "| ratio |\n|---|---|---|---|---|---|---|")
+    for name, loop in figures["loops"].items():
+        print(f"| {name} | {loop['gflop_per_iteration']:.3f} | {loop['iterations_per_s']:.1f} | "
+              f"{loop['gflop_per_s']:.1f} | {tuple(loop['matmul_shape'])} | "
+              f"{loop['matmul_gflop_per_s']:.1f} | {loop['ratio']:.2f} |")
+    if "paper_estimates" in figures:
+        estimates = figures["paper_estimates"]
+        print(f"\n(h) reproduce.py --preset paper, estimated: minutes per job (one seed, one "
+              "dataset; evaluations at the expert's to the failing policy's cost)")
+        print("| job | iterations | training min | with its evaluations, min |\n|---|---|---|---|")
+        for job, e in estimates["jobs"].items():
+            print(f"| {job} | {e['iterations']} | {e['train_min']:.1f} | "
+                  f"{e['min_low']:.1f}-{e['min_high']:.1f} |")
+        print(f"{estimates['seeds']} seeds x 2 datasets on {estimates['cores']} cores: "
+              f"{estimates['preset_h_low']:.1f}-{estimates['preset_h_high']:.1f} h")
     if args.out:
         with open(args.out, "w") as f:
             json.dump(figures, f, indent=2)

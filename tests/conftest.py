@@ -9,6 +9,13 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 
+def pytest_configure(config):
+    """One torch thread per test process, as reproduce.py gives each job: the workers of
+    pytest-xdist already take the cores."""
+    import torch
+    torch.set_num_threads(1)
+
+
 def run_script(*args, timeout=300, env=None):
     """Run a top-level script of the project as a subprocess (`env`: extra environment
     variables); returns the CompletedProcess."""
@@ -17,13 +24,30 @@ def run_script(*args, timeout=300, env=None):
                           timeout=timeout, env=env)
 
 
+def run_main(script: str, *argv) -> None:
+    """Run a top-level script's `main` in this process on the command line `argv`, as its
+    `__main__` does (a subprocess adds only the interpreter's start-up where the test checks the
+    script's outputs, not its exit status or stderr)."""
+    import importlib
+
+    import common
+    module = importlib.import_module(script.removesuffix(".py"))
+    module.main(common.cli(module.Args, [str(arg) for arg in argv]))
+
+
+def main_exit(capsys, script: str, *argv) -> tuple[int, str]:
+    """run_main of a command line that the script refuses: (its exit status, its stderr)."""
+    with pytest.raises(SystemExit) as exit_info:
+        run_main(script, *argv)
+    return exit_info.value.code, capsys.readouterr().err
+
+
 @pytest.fixture(scope="session")
 def tiny_dataset(tmp_path_factory):
-    """A real (small) optimal dataset: 1 rollout per setting-1 pair, collected by the CLI."""
+    """A real (small) optimal dataset: 1 rollout per setting-1 pair of the scripted expert."""
     path = tmp_path_factory.mktemp("data") / "tiny.npz"
-    result = run_script("collect_data.py", "--collector", "scripted", "--rollouts-per-pair", "1",
-                        "--out", str(path), "--eval-episodes", "0")
-    assert result.returncode == 0, result.stderr
+    run_main("collect_data.py", "--collector", "scripted", "--rollouts-per-pair", "1",
+             "--out", path, "--eval-episodes", "0")
     return str(path)
 
 

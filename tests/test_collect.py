@@ -1,12 +1,15 @@
 """The expert collector: a tiny CLI run of each quality, the expert's HL timing and choices, and
 the expert on a user's own maze."""
 
+import contextlib
+import io
+
 import numpy as np
 import pytest
 
 import collect_data
 import common
-from conftest import run_script
+from conftest import run_main
 
 
 @pytest.fixture(scope="module")
@@ -17,11 +20,11 @@ def optimal(tiny_dataset):
 @pytest.fixture(scope="module")
 def mediocre(tmp_path_factory):
     path = tmp_path_factory.mktemp("mediocre") / "mediocre.npz"
-    result = run_script("collect_data.py", "--quality", "mediocre", "--collector", "scripted",
-                        "--rollouts-per-pair", "1",
-                        "--out", str(path), "--eval-episodes", "0")
-    assert result.returncode == 0, result.stderr
-    assert "success rate" in result.stdout
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        run_main("collect_data.py", "--quality", "mediocre", "--collector", "scripted",
+                 "--rollouts-per-pair", "1", "--out", path, "--eval-episodes", "0")
+    assert "success rate" in printed.getvalue()
     return common.load_dataset(str(path))
 
 

@@ -3,6 +3,8 @@ episodes and a brute-force walk, the LL reward, the velocity tie-break HL, the d
 against a brute-force computation, SAC's squashed density, and a tiny run end to end (checkpoints
 that load, collect, evaluate and resume)."""
 
+import contextlib
+import io
 import json
 import os
 import re
@@ -14,7 +16,7 @@ import torch
 import collect_data
 import common
 import train_collector as tc
-from conftest import run_script
+from conftest import main_exit, run_main
 
 
 def test_segment_returns_match_the_sum_of_discounted_step_rewards():
@@ -258,14 +260,15 @@ TINY = ["--total-steps", "1200", "--checkpoint-every", "600", "--num-envs", "4",
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("collector") / "run"
-    result = run_script("train_collector.py", *TINY, "--out", str(out))
-    assert result.returncode == 0, result.stderr
-    return out, result
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed), contextlib.redirect_stderr(printed):
+        run_main("train_collector.py", *TINY, "--out", out)
+    return out, printed.getvalue()
 
 
 def test_tiny_run_writes_checkpoints_that_load_and_collect(tiny_run, tmp_path):
-    out, result = tiny_run
-    assert "env steps/s" in result.stdout + result.stderr
+    out, printed = tiny_run
+    assert "env steps/s" in printed
     with open(out / "collector.json") as f:
         record = json.load(f)
     history = record["checkpoints"]
@@ -287,10 +290,9 @@ def test_tiny_run_writes_checkpoints_that_load_and_collect(tiny_run, tmp_path):
     assert all(torch.equal(w, ends[1]["ll"]["state_dict"][k])
                for k, w in averaged["ll"]["state_dict"].items())
     data_path = tmp_path / "from_collector.npz"
-    collected = run_script("collect_data.py", "--collector", str(out / history[-1]["checkpoint"]),
-                           "--rollouts-per-pair", "1", "--out", str(data_path),
-                           "--eval-episodes", "0", "--pairs-per-layout", "1")
-    assert collected.returncode == 0, collected.stderr
+    run_main("collect_data.py", "--collector", out / history[-1]["checkpoint"],
+             "--rollouts-per-pair", "1", "--out", data_path, "--eval-episodes", "0",
+             "--pairs-per-layout", "1")
     data = common.load_dataset(str(data_path))
     meta = data["meta"]
     assert meta["collector_sha256"] and 0 <= meta["label_agreement"] <= 1
@@ -303,10 +305,8 @@ def test_select_copies_the_final_and_the_nearest_to_mediocre(tiny_run, tmp_path)
     out, _ = tiny_run
     with open(out / "collector.json") as f:
         history = json.load(f)["checkpoints"]
-    result = run_script("train_collector.py", "--select", str(out), "--collectors-dir",
-                        str(tmp_path), "--eval-episodes", "1",
-                        "--mediocre-success", str(history[0]["success_setting_1"]))
-    assert result.returncode == 0, result.stderr
+    run_main("train_collector.py", "--select", out, "--collectors-dir", tmp_path,
+             "--eval-episodes", "1", "--mediocre-success", history[0]["success_setting_1"])
     with open(tmp_path / "collectors.json") as f:
         summary = json.load(f)
     assert summary["optimal"]["source"] == "checkpoint_final.pt"
@@ -319,28 +319,27 @@ def test_select_copies_the_final_and_the_nearest_to_mediocre(tiny_run, tmp_path)
                           common.HierarchicalPolicy)
 
 
-def test_eval_only_prints_the_hl_figures(tiny_run):
+def test_eval_only_prints_the_hl_figures(tiny_run, capsys):
     out, _ = tiny_run
-    result = run_script("train_collector.py", "--eval-only", "--checkpoint",
-                        str(out / "checkpoint_0001200.pt"), "--eval-episodes", "1")
-    assert result.returncode == 0, result.stderr
+    capsys.readouterr()
+    run_main("train_collector.py", "--eval-only", "--checkpoint", out / "checkpoint_0001200.pt",
+             "--eval-episodes", "1")
     names = ["its own HL", "prior-following HL", "velocity tie-break HL", "untrained VRN",
              "untrained residual VRN"]
-    figures = re.findall(rf"({'|'.join(names)}) ([0-9.]+)", result.stdout)
+    figures = re.findall(rf"({'|'.join(names)}) ([0-9.]+)", capsys.readouterr().out)
     assert [name for name, _ in figures] == names
     assert all(0 <= float(rate) <= 1 for _, rate in figures)
 
 
-def test_tiny_run_resumes_and_refuses_to_overwrite(tiny_run, tmp_path):
+def test_tiny_run_resumes_and_refuses_to_overwrite(tiny_run, tmp_path, capsys):
     out, _ = tiny_run
-    again = run_script("train_collector.py", *TINY, "--out", str(out))
-    assert again.returncode == 2 and "--resume" in again.stderr
+    code, stderr = main_exit(capsys, "train_collector.py", *TINY, "--out", out)
+    assert code == 2 and "--resume" in stderr
     resumed_out = tmp_path / "resumed"
     import shutil
     shutil.copytree(out, resumed_out)
     args = [a if a != "1200" else "1800" for a in TINY]
-    resumed = run_script("train_collector.py", *args, "--out", str(resumed_out), "--resume")
-    assert resumed.returncode == 0, resumed.stderr
+    run_main("train_collector.py", *args, "--out", resumed_out, "--resume")
     with open(resumed_out / "collector.json") as f:
         history = json.load(f)["checkpoints"]
     assert [h["env_steps"] for h in history] == [600, 1200, 1800]

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 import common
-from conftest import run_script
+from conftest import run_main, run_script
 
 TINY = ["--iterations", "30", "--eval-every", "15", "--eval-episodes", "1", "--batch-size", "32"]
 
@@ -106,26 +106,29 @@ def _check_run(out, algorithm):
     ("bc.py", ["--arch", "vrn"], "bc_vrn"),
     ("td3_bc.py", [], "td3_bc"),
 ])
-def test_script_trains_saves_and_reloads(tiny_dataset, tmp_path, script, extra, algorithm):
+def test_script_trains_saves_and_reloads(tiny_dataset, tmp_path, script, extra, algorithm,
+                                        capsys):
     out = str(tmp_path / algorithm)
-    result = run_script(script, "--dataset", tiny_dataset, *extra, *TINY, "--out", out)
-    assert result.returncode == 0, result.stderr
+    run_main(script, "--dataset", tiny_dataset, *extra, *TINY, "--out", out)
     policy = _check_run(out, algorithm)
     if algorithm == "td3_bc":  # normalisation statistics travel in the checkpoint
         data = common.load_dataset(tiny_dataset)
         features = common.ll_features(data["observations"], data["goals"],
                                       common.dataset_maps(data), data["episode_ids"])
         assert np.allclose(policy.net.feature_mean.numpy(), features.mean(axis=0), atol=1e-4)
-    evaluated = run_script(script, "--eval-only", "--checkpoint", f"{out}/checkpoint.pt",
-                           "--eval-episodes", "1")
-    assert evaluated.returncode == 0, evaluated.stderr
-    rates = json.loads(evaluated.stdout.strip().splitlines()[-1])["success_rate"]
+    if algorithm == "bc_vrn":
+        return  # bc.py's --eval-only is checked on its MLP form
+    capsys.readouterr()
+    run_main(script, "--eval-only", "--checkpoint", f"{out}/checkpoint.pt", "--eval-episodes", "1")
+    rates = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["success_rate"]
     assert set(rates) == {"1", "2", "3"}
 
 
-def test_wrong_or_corrupted_checkpoint_is_a_one_line_error(tiny_dataset, tmp_path):
+def test_wrong_or_corrupted_checkpoint_is_a_one_line_error(tmp_path):
     out = str(tmp_path / "bc")
-    assert run_script("bc.py", "--dataset", tiny_dataset, *TINY, "--out", out).returncode == 0
+    os.makedirs(out)
+    common.save_checkpoint(f"{out}/checkpoint.pt", "bc", common.TrainArgs(),
+                           common.flat_entry(common.GaussianMLP()))
     corrupted = tmp_path / "corrupted.pt"
     corrupted.write_bytes(open(f"{out}/checkpoint.pt", "rb").read()[:1000])
     for script, path, message in [("td3_bc.py", f"{out}/checkpoint.pt", "a 'bc' checkpoint"),

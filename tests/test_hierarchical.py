@@ -10,9 +10,11 @@ import torch
 
 import collect_data
 import common
+import hhim
+import horible_stage1
 import horible_stage2
 import plot_options
-from conftest import run_script
+from conftest import main_exit, run_main
 
 TINY = ["--iterations", "20", "--eval-every", "20", "--eval-episodes", "1", "--batch-size", "16"]
 
@@ -35,26 +37,25 @@ def test_option_posterior_matches_brute_force(rng):
     log_omega = np.log(rng.dirichlet(np.ones(common.NUM_OPTIONS), size=b)).astype(np.float32)
     log_pi = rng.uniform(-3.0, 1.5, size=(b, common.NUM_OPTIONS, length)).astype(np.float32)
     mask = np.arange(length)[None] < rng.integers(0, length + 1, size=b)[:, None]
-    posterior = common.option_posterior(*map(torch.as_tensor, (log_omega, log_pi, mask)))
+    log_likelihood = np.where(mask[:, None], log_pi, 0.0).sum(-1)
+    posterior = common.option_posterior(*map(torch.as_tensor, (log_omega, log_likelihood)))
     assert posterior.shape == (b, common.NUM_OPTIONS)
     np.testing.assert_allclose(posterior.numpy(), _brute_force_posterior(log_omega, log_pi, mask),
                                rtol=1e-4, atol=1e-6)
 
 
-def test_option_posterior_extreme_log_likelihoods_and_masked_rows():
+def test_option_posterior_extreme_log_likelihoods_and_empty_rows():
     log_omega = torch.log(torch.tensor([[0.1, 0.2, 0.3, 0.4]] * 3))
-    log_pi = torch.full((3, common.NUM_OPTIONS, common.H), -1e4)
-    log_pi[0, 2] += 0.5  # row 0: option 2 is e^5 times likelier over its 10 steps
-    log_pi[2, 0] = 0.0  # row 2: all steps masked, so the likelihoods do not count
-    mask = torch.ones(3, common.H, dtype=torch.bool)
-    mask[2] = False
-    posterior = common.option_posterior(log_omega, log_pi, mask)
+    log_likelihood = torch.full((3, common.NUM_OPTIONS), -1e5)  # 10 steps of -1e4
+    log_likelihood[0, 2] += 5.0  # row 0: option 2 is e^5 times likelier over its 10 steps
+    log_likelihood[2] = 0.0  # row 2: a segment without steps sums to 0
+    posterior = common.option_posterior(log_omega, log_likelihood)
     assert torch.isfinite(posterior).all()
     assert torch.allclose(posterior.sum(-1), torch.ones(3))
     expected = np.array([0.1, 0.2, 0.3 * np.exp(5.0), 0.4])
     np.testing.assert_allclose(posterior[0].numpy(), expected / expected.sum(), rtol=1e-5)
     assert torch.allclose(posterior[1], log_omega[1].exp())  # equal likelihoods: the prior
-    assert torch.allclose(posterior[2], log_omega[2].exp())  # fully masked: exp(log_omega)
+    assert torch.allclose(posterior[2], log_omega[2].exp())  # no steps: exp(log_omega)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -103,8 +104,8 @@ def test_hl_dataset_on_two_hand_made_episodes():
     segments = common.hl_dataset(data, GAMMA)
     starts = [0, 3, 5, 15, 17]  # tile change, episode end, H = 10 steps, tile change
     assert len(segments) == 5
-    assert segments.steps[:, 0].tolist() == starts
-    assert segments.mask.sum(axis=1).tolist() == [3, 2, 10, 2, 2]
+    assert segments.starts.tolist() == starts
+    assert segments.lengths.tolist() == [3, 2, 10, 2, 2]
     assert segments.episodes.tolist() == [0, 0, 1, 1, 1]
     assert segments.start_tiles.tolist() == [[3, 3], [4, 3], [3, 5], [3, 5], [3, 6]]
     g = GAMMA
@@ -122,16 +123,69 @@ def test_hl_dataset_on_two_hand_made_episodes():
     assert segments.labels.tolist() == [1, 1, 0, 0, 3]
     assert segments.expert_options.tolist() == [s % common.NUM_OPTIONS for s in starts]
 
-    features, actions, mask = segments.ll_inputs(np.array([0, 1]))
-    assert features.shape == (2, common.NUM_OPTIONS, common.H, common.FEATURE_DIM)
-    np.testing.assert_array_equal(actions[0, :3], data["actions"][:3])
-    np.testing.assert_array_equal(mask[1], np.arange(common.H) < 2)
+    features, actions, rows = segments.ll_inputs(np.array([0, 1]))  # packed: 3 + 2 real steps
+    assert features.shape == (5, common.NUM_OPTIONS, common.FEATURE_DIM)
+    np.testing.assert_array_equal(actions, data["actions"][:5])
+    assert rows.tolist() == [0, 0, 0, 1, 1]
     for option, (di, dj) in enumerate(common.DIRECTIONS):  # sub-goal = start tile + direction
         to_subgoal = np.array([3 + di + 0.5, 3 + dj + 0.5]) - data["observations"][:3, :2]
-        np.testing.assert_allclose(features[0, option, :3, 7:9], to_subgoal, rtol=1e-6)
+        np.testing.assert_allclose(features[:3, option, 7:9], to_subgoal, rtol=1e-6)
+    labelled, _, _ = segments.ll_inputs(np.array([2, 0]), options=np.array([3, 1]))
+    assert labelled.shape == (13, common.FEATURE_DIM)  # segment 2's 10 steps, then segment 0's 3
+    to_west = np.array([3 - 1 + 0.5, 5 + 0.5]) - data["observations"][5:15, :2]
+    np.testing.assert_allclose(labelled[:10, 7:9], to_west, rtol=1e-6)
     z_end = segments.z_end(np.array([1]))
     assert z_end.shape == (1, 6, common.CROP, common.CROP)
     assert z_end[0, 1].max() == 0.0  # at the goal no tile of the prior crop is higher
+
+
+def _padded_log_likelihoods(ll, segments, data, index, options):
+    """log pi(a_t | s_t, o) (B, K, H) the direct way: each segment padded to H steps (its last
+    step repeated), features built from the dataset for each of the K `options` (B, K) and step,
+    and the (B, H) mask of the real steps."""
+    lengths = segments.lengths[index]
+    steps = segments.starts[index][:, None] + np.minimum(np.arange(common.H), lengths[:, None] - 1)
+    mask = np.arange(common.H)[None] < lengths[:, None]
+    b, k, h = len(index), options.shape[1], common.H
+    subgoals = segments.start_tiles[index][:, None] + common.DIRECTIONS[options]  # (B, K, 2)
+    states = np.broadcast_to(data["observations"][steps][:, None], (b, k, h, 6)).reshape(-1, 6)
+    targets = np.broadcast_to(subgoals[:, :, None], (b, k, h, 2)).reshape(-1, 2)
+    episodes = np.broadcast_to(segments.episodes[index][:, None, None], (b, k, h)).reshape(-1)
+    features = common.ll_features(states, targets, common.dataset_maps(data), episodes)
+    log_pi = ll.log_prob(torch.as_tensor(data["actions"][steps])[:, None],
+                         torch.as_tensor(features.reshape(b, k, h, -1)))
+    return log_pi.double().numpy(), mask
+
+
+def test_packed_losses_equal_the_padded_computation(tiny_dataset):
+    """Stage 1's and HHIM's losses of a fixed batch, evaluated on the real steps only, equal a
+    direct computation over segments padded to H with a mask (and Eq. 4 by brute force)."""
+    data = common.load_dataset(tiny_dataset)
+    segments = common.hl_dataset(data)
+    torch.manual_seed(0)
+    hl, ll = common.VRN(), common.GaussianMLP()
+    index = np.random.default_rng(0).integers(len(segments), size=128)
+    assert segments.lengths[index].min() < common.H  # the batch has padding to leave out
+    with torch.no_grad():
+        hl_loss, ll_loss, posterior = horible_stage1.em_losses(hl, ll, segments, index)
+        hhim_hl_loss, hhim_ll_loss = hhim.hhim_losses(hl, ll, segments, index)
+        z = torch.as_tensor(common.vrn_input(segments.start_states[index], segments.maps,
+                                             segments.episodes[index]))
+        log_omega = torch.log_softmax(hl.scores(z), -1).double().numpy()
+        all_options = np.broadcast_to(np.arange(common.NUM_OPTIONS), (len(index), 4))
+        log_pi, mask = _padded_log_likelihoods(ll, segments, data, index, all_options)
+        labelled, _ = _padded_log_likelihoods(ll, segments, data, index,
+                                              segments.labels[index][:, None])
+    expected = _brute_force_posterior(log_omega, log_pi, mask)  # Eq. (4)
+    segment_log_pi = np.where(mask[:, None], log_pi, 0.0).sum(-1)
+    np.testing.assert_allclose(posterior.numpy(), expected, rtol=1e-5, atol=1e-7)
+    assert hl_loss.item() == pytest.approx(-(expected * log_omega).sum(-1).mean(), rel=1e-5)
+    assert ll_loss.item() == pytest.approx(-(expected * segment_log_pi).sum(-1).mean(), rel=1e-5)
+    labels = segments.labels[index]
+    assert hhim_hl_loss.item() == pytest.approx(
+        -log_omega[np.arange(len(index)), labels].mean(), rel=1e-5)  # Eq. (15)
+    assert hhim_ll_loss.item() == pytest.approx(
+        -np.where(mask, labelled[:, 0], 0.0).sum(-1).mean(), rel=1e-5)  # Eq. (16)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -187,15 +241,15 @@ def test_stage2_reports_the_held_out_fit_of_q(runs):
     assert os.path.isfile(f"{runs['horible_vrn']}/q_fit.png")
 
 
-def test_a_chain_of_runs_keeps_one_vrn_form(runs, tiny_dataset, tmp_path):
-    result = run_script("horible_stage1.py", "--dataset", tiny_dataset, *TINY, "--vrn-residual",
-                        "--init", f"{runs['hhim']}/checkpoint.pt", "--out", str(tmp_path / "x"))
-    assert result.returncode != 0
-    assert "residual=False, this run has --vrn-residual True" in result.stderr
+def test_a_chain_of_runs_keeps_one_vrn_form(runs, tiny_dataset, tmp_path, capsys):
+    code, stderr = main_exit(capsys, "horible_stage1.py", "--dataset", tiny_dataset, *TINY,
+                             "--vrn-residual", "--init", f"{runs['hhim']}/checkpoint.pt",
+                             "--out", tmp_path / "x")
+    assert code == 2 and "residual=False, this run has --vrn-residual True" in stderr
     stage1 = f"{runs['stage1_init']}/checkpoint.pt"  # HBCQ takes only its LL, unless it inits Q
-    refused = run_script("hbcq.py", "--dataset", tiny_dataset, *TINY, "--vrn-residual",
-                         "--init-from-stage1", "--stage1", stage1, "--out", str(tmp_path / "y"))
-    assert refused.returncode != 0 and "give every run of a chain the same" in refused.stderr
+    code, stderr = main_exit(capsys, "hbcq.py", "--dataset", tiny_dataset, *TINY, "--vrn-residual",
+                             "--init-from-stage1", "--stage1", stage1, "--out", tmp_path / "y")
+    assert code == 2 and "give every run of a chain the same" in stderr
     _train("hbcq.py", tmp_path / "z", tiny_dataset, "--vrn-residual", "--stage1", stage1)
     assert common.load_checkpoint(str(tmp_path / "z" / "checkpoint.pt"))["policy"]["hl"]["spec"][
         "residual"]
@@ -215,8 +269,7 @@ def test_polyak_update():
 
 
 def _train(script, out, dataset, *extra) -> str:
-    result = run_script(script, "--dataset", dataset, *TINY, "--out", str(out), *extra)
-    assert result.returncode == 0, result.stderr[-3000:]
+    run_main(script, "--dataset", dataset, *TINY, "--out", out, *extra)
     assert os.path.isfile(out / "checkpoint.pt") and os.path.isfile(out / "results.json")
     return str(out)
 
@@ -287,11 +340,13 @@ def test_hbcq_learns_its_own_imitation_model_and_keeps_the_stage1_ll(runs):
     assert (_weights(policy["hl"]) - _weights(stage1["hl"])).abs().max() > 0.05  # Q from scratch
 
 
-def test_hbcq_takes_an_hhim_ll_only_when_it_learns_q_from_scratch(runs, tiny_dataset, tmp_path):
+def test_hbcq_takes_an_hhim_ll_only_when_it_learns_q_from_scratch(runs, tiny_dataset, tmp_path,
+                                                                 capsys):
     hhim_checkpoint = f"{runs['hhim']}/checkpoint.pt"
-    refused = run_script("hbcq.py", "--dataset", tiny_dataset, *TINY, "--init-from-stage1",
-                         "--stage1", hhim_checkpoint, "--out", str(tmp_path / "x"))
-    assert refused.returncode == 2 and "'hhim' checkpoint" in refused.stderr
+    code, stderr = main_exit(capsys, "hbcq.py", "--dataset", tiny_dataset, *TINY,
+                             "--init-from-stage1", "--stage1", hhim_checkpoint,
+                             "--out", tmp_path / "x")
+    assert code == 2 and "'hhim' checkpoint" in stderr
     _train("hbcq.py", tmp_path / "y", tiny_dataset, "--stage1", hhim_checkpoint)
     policy = _checkpoint(str(tmp_path / "y"))["policy"]
     assert torch.equal(_weights(policy["ll"]), _weights(_checkpoint(runs["hhim"])["policy"]["ll"]))
@@ -308,12 +363,12 @@ def test_reloaded_policy_acts(runs):
                                               ("horible_stage1.py", "stage1_init"),
                                               ("horible_stage2.py", "horible_vrn"),
                                               ("hbcq.py", "hbcq")])
-def test_eval_only_reproduces_the_final_evaluation(runs, script, algorithm):
+def test_eval_only_reproduces_the_final_evaluation(runs, script, algorithm, capsys):
     """Reload and act: --eval-only gives the success rates of the training run's last evaluation."""
     path = f"{runs[algorithm]}/checkpoint.pt"
-    result = run_script(script, "--eval-only", "--checkpoint", path, "--eval-episodes", "1")
-    assert result.returncode == 0, result.stderr[-3000:]
-    rates = json.loads(result.stdout.strip().splitlines()[-1])["success_rate"]
+    capsys.readouterr()
+    run_main(script, "--eval-only", "--checkpoint", path, "--eval-episodes", "1")
+    rates = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["success_rate"]
     with open(f"{runs[algorithm]}/results.json") as f:
         last = json.load(f)["last"]
     assert {int(s): r for s, r in rates.items()} == {s: last[f"setting_{s}"] for s in (1, 2, 3)}
@@ -329,11 +384,12 @@ def bc_checkpoint(tmp_path_factory):
 @pytest.mark.parametrize("command", [["horible_stage2.py", "--stage1"], ["hbcq.py", "--stage1"],
                                      ["horible_stage1.py", "--init"],
                                      ["plot_options.py", "--checkpoint"]])
-def test_a_wrong_kind_of_checkpoint_exits_with_one_line(tiny_dataset, bc_checkpoint, command):
+def test_a_wrong_kind_of_checkpoint_exits_with_one_line(tiny_dataset, bc_checkpoint, command,
+                                                        tmp_path, capsys):
     extra = [] if command[0] == "plot_options.py" else ["--dataset", tiny_dataset]
-    result = run_script(*command, bc_checkpoint, *extra)
-    assert result.returncode == 2
-    lines = result.stderr.strip().splitlines()
+    code, stderr = main_exit(capsys, *command, bc_checkpoint, *extra, "--out", tmp_path / "x")
+    assert code == 2
+    lines = stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and "'bc' checkpoint" in lines[0]
 
 
@@ -355,9 +411,8 @@ def test_option_trajectories_follow_each_direction():
 
 def test_plot_options_writes_a_png(runs, tmp_path):
     out = tmp_path / "fig3.png"
-    result = run_script("plot_options.py", "--checkpoint", f"{runs['stage1_init']}/checkpoint.pt",
-                        "--out", str(out), "--steps", "10")
-    assert result.returncode == 0, result.stderr[-3000:]
+    run_main("plot_options.py", "--checkpoint", f"{runs['stage1_init']}/checkpoint.pt",
+             "--out", out, "--steps", "10")
     import matplotlib.image
     image = matplotlib.image.imread(str(out))
     assert image.ndim == 3 and min(image.shape[:2]) > 300

@@ -1,6 +1,8 @@
 """Minari: npz -> Minari -> arrays is lossless, the env and each episode's layout come back, a
 training script reads --dataset minari:NAME, and what cannot be read or written is refused."""
 
+import contextlib
+import io
 import json
 import os
 
@@ -11,7 +13,7 @@ import pytest
 from minari.data_collector import EpisodeBuffer
 
 import common
-from conftest import run_script
+from conftest import main_exit, run_main
 
 NAME = "horible/tiny-v0"
 
@@ -21,12 +23,12 @@ def store(tiny_dataset, tmp_path_factory):
     """A Minari store in a temporary folder, with the tiny dataset exported by the CLI as NAME;
     MINARI_DATASETS_PATH points there for the module's tests."""
     path = str(tmp_path_factory.mktemp("minari"))
-    result = run_script("export_minari.py", "--dataset", tiny_dataset, "--name", NAME,
-                        env={"MINARI_DATASETS_PATH": path})
-    assert result.returncode == 0, result.stderr
-    assert f"wrote Minari dataset {NAME}" in result.stdout
     with pytest.MonkeyPatch.context() as patch:
         patch.setenv("MINARI_DATASETS_PATH", path)
+        printed = io.StringIO()
+        with contextlib.redirect_stdout(printed):
+            run_main("export_minari.py", "--dataset", tiny_dataset, "--name", NAME)
+        assert f"wrote Minari dataset {NAME}" in printed.getvalue()
         yield path
 
 
@@ -67,12 +69,11 @@ def test_environment_and_each_episodes_layout_are_recoverable(store, tiny_datase
         assert np.array_equal(episode.infos["expert_options"], data["expert_options"][steps])
 
 
-def test_training_script_reads_a_minari_dataset(store, tmp_path):
+def test_training_script_reads_a_minari_dataset(store, tmp_path, monkeypatch):
     out = tmp_path / "bc"
-    result = run_script("bc.py", "--dataset", f"minari:{NAME}", "--iterations", "2",
-                        "--eval-every", "2", "--eval-episodes", "1", "--batch-size", "8",
-                        "--out", str(out), env={"MINARI_DATASETS_PATH": store})
-    assert result.returncode == 0, result.stderr
+    monkeypatch.setenv("MINARI_DATASETS_PATH", store)
+    run_main("bc.py", "--dataset", f"minari:{NAME}", "--iterations", "2", "--eval-every", "2",
+             "--eval-episodes", "1", "--batch-size", "8", "--out", out)
     results = json.load(open(out / "results.json"))
     assert results["dataset"] == f"minari:{NAME}" and results["curve"][-1]["iteration"] == 2
 
@@ -114,25 +115,22 @@ def test_a_name_that_cannot_be_written_is_refused(store, capsys, name, message):
     assert error.startswith(f"error: {message}") and error.count("\n") == 1, error
 
 
-def test_collect_data_refuses_a_taken_name_before_collecting(store, tmp_path):
-    result = run_script("collect_data.py", "--collector", "scripted", "--out",
-                        str(tmp_path / "x.npz"), "--minari", NAME,
-                        env={"MINARI_DATASETS_PATH": store})
-    assert result.returncode == 2
-    assert result.stderr == (f"error: --minari {NAME}: already in the Minari store {store} "
-                             f"(remove it with `minari delete {NAME}`)\n")
+def test_collect_data_refuses_a_taken_name_before_collecting(store, tmp_path, capsys):
+    code, stderr = main_exit(capsys, "collect_data.py", "--collector", "scripted", "--out",
+                             tmp_path / "x.npz", "--minari", NAME)
+    assert code == 2
+    assert stderr == (f"error: --minari {NAME}: already in the Minari store {store} "
+                      f"(remove it with `minari delete {NAME}`)\n")
     assert not os.path.exists(tmp_path / "x.npz")
 
 
 def test_collect_data_writes_into_minari(tmp_path):
     store = str(tmp_path / "store")
-    result = run_script("collect_data.py", "--collector", "scripted", "--rollouts-per-pair", "1",
-                        "--pairs-per-layout", "1", "--eval-episodes", "0",
-                        "--out", str(tmp_path / "x.npz"), "--minari", "horible/fresh-v0",
-                        env={"MINARI_DATASETS_PATH": store})
-    assert result.returncode == 0, result.stderr
     with pytest.MonkeyPatch.context() as patch:
         patch.setenv("MINARI_DATASETS_PATH", store)
+        run_main("collect_data.py", "--collector", "scripted", "--rollouts-per-pair", "1",
+                 "--pairs-per-layout", "1", "--eval-episodes", "0", "--out", tmp_path / "x.npz",
+                 "--minari", "horible/fresh-v0")
         loaded = common.load_dataset("minari:horible/fresh-v0")
     original = common.load_dataset(str(tmp_path / "x.npz"))
     for key in common.DATASET_SCHEMA:

@@ -143,13 +143,15 @@ def test_dask_local_cluster_runs_the_same_jobs(tmp_path):
     assert log.read_text().split().index("a") < log.read_text().split().index("b")
 
 
-def test_tiny_end_to_end_run(tiny_dataset, tmp_path):
-    """Every row on both datasets (the tiny dataset stands in for both) with 4 iterations."""
-    from conftest import run_script
+def test_tiny_end_to_end_run(tmp_path, capsys):
+    """Every row on both datasets (one small dataset of 12 episodes stands in for both) with 4
+    iterations: the jobs are the scripts' real command lines, run as reproduce.py runs them."""
+    from conftest import run_main, run_script
     data_dir = tmp_path / "data"
     data_dir.mkdir()
-    for quality in reproduce.DATASETS:
-        (data_dir / f"{quality}.npz").write_bytes(open(tiny_dataset, "rb").read())
+    run_main("collect_data.py", "--collector", "scripted", "--rollouts-per-pair", "1",
+             "--pairs-per-layout", "1", "--out", data_dir / "optimal.npz", "--eval-episodes", "0")
+    (data_dir / "mediocre.npz").write_bytes((data_dir / "optimal.npz").read_bytes())
     results = tmp_path / "results"
     command = ["reproduce.py", "--preset", "smoke", "--results", str(results), "--data-dir",
                str(data_dir), "--workers", "2", "--extra=--batch-size 8"]
@@ -161,8 +163,9 @@ def test_tiny_end_to_end_run(tiny_dataset, tmp_path):
     for row in reproduce.ROWS:
         assert f"| {row} | " in table and f"| {row} | - " not in table
     assert (results / "table1.png").exists() and (results / "curves.png").exists()
-    again = run_script(*command, timeout=600)  # resumes: nothing left to run
-    assert "20 jobs, 20 already done, 0 to run" in again.stdout
+    capsys.readouterr()
+    reproduce.main(common.cli(reproduce.Args, command[1:]))  # resumes: nothing left to run
+    assert "20 jobs, 20 already done, 0 to run" in capsys.readouterr().out
 
 
 def test_best_policy_is_one_evaluation_chosen_on_setting_1_ties_to_the_later():
