@@ -60,7 +60,7 @@ class Args:
     (0: skip)"""
     minari: str | None = None
     """also write the dataset into the local Minari store ($MINARI_DATASETS_PATH) as this dataset
-    id, e.g. horible/optimal-v0 (pip install -e ".[minari]"; README: Minari)"""
+    id, e.g. horible/optimal-v0 (pip install -e ".[minari]"; docs/datasets.md)"""
 
 
 SPEED_CAP = 3.0  # the expert LL's desired speed is capped here (tiles/s)

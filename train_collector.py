@@ -13,28 +13,26 @@ LL sub-task, as the LL sees it (`ll_outcomes`): the sub-episode ends when the ag
 tile where the HL action began; every step earns the distance (tiles) it closed towards the
 sub-goal tile's centre, and entering the sub-goal tile adds exp(-(|v| / 12)^2) (|v| in tiles/s at
 that step: an arrival the next sub-goal can still turn from); gamma 0.98. Running out of the H
-steps does not end it (the critic bootstraps). A -1 for entering another tile was tried first:
-early on most tile changes are wrong, and SAC learned to stand still (mean speed 0.01 tiles/s
-after 100k steps). Without the progress term the LL, once its sub-goal was out of reach, kept
-accelerating the wrong way (README: the collector).
+steps does not end it (the critic bootstraps).
 Schedule: for the first 300k env steps the HL acts uniformly at random (among the free
 neighbours) and does not learn, and SAC pre-trains the LL on these random sub-goals; then the LL
-is fixed and the HL learns over it (epsilon 1 -> 0.02 over 210k steps). A fixed LL keeps the
-HL's MDP stationary, and an LL trained jointly with the HL did worse than one pre-trained on
-random sub-goals (README: the collector).
+is fixed and the HL learns over it (epsilon 1 -> 0.02 over 210k steps), so that the HL's MDP is
+stationary.
 HL transitions: r^Z and gamma^Z of Eq. (5) from the env's reward (-1 per step, 0 on the step that
-reaches the goal) over up to --hl-n-step consecutive segments (n-step targets: 1 segment plateaued
-lower, README), done only on reaching the goal.
+reaches the goal) over up to --hl-n-step consecutive segments (n-step targets), done only on
+reaching the goal.
 
 Every --checkpoint-every env steps, and every --rise-checkpoint-every in the HL's first stretch of
-learning (where its success climbs from about 0.1 past 0.7 and the mediocre checkpoint lies), it
-saves `checkpoint_STEPS.pt` (loads with `common.load_policy`), evaluates it on setting 1 and
-rewrites `collector.json` (every checkpoint with its success) and `learning_curve.png`;
-`train_state.pt` (networks, optimisers, buffers, counters, RNG) lets `--resume` continue a stopped
-run (episodes in flight restart). The run ends with `checkpoint_final.pt`: the HL weights averaged
-over the last --hl-average-last checkpoints (stochastic weight averaging; it removed most of the
-two-tile loops that single checkpoints' Q noise makes, README), the last LL, evaluated on 600
-setting-1 episodes.
+learning (where its success climbs from near 0 past the mediocre level: the mediocre checkpoint
+lies there), it saves `checkpoint_STEPS.pt` (loads with `common.load_policy`), evaluates it on
+setting 1 and rewrites `collector.json` (every checkpoint with its success) and
+`learning_curve.png`; `train_state.pt` (networks, optimisers, buffers, counters, RNG) lets
+`--resume` continue a stopped run (episodes in flight restart). The run ends with `checkpoint_final.pt`: the HL weights averaged
+over the last --hl-average-last checkpoints (stochastic weight averaging, against the two-tile
+loops that single checkpoints' Q noise makes), the last LL, evaluated on --final-eval-episodes
+per layout of setting 1.
+
+The runs that chose each default, and what was tried and dropped: docs/collector.md.
 
     python train_collector.py                                    # runs/collector-s0
     python train_collector.py --eval-only --checkpoint runs/collector-s0/checkpoint_final.pt
@@ -88,8 +86,8 @@ class Args:
     """save a checkpoint and evaluate it on setting 1 every this many env steps"""
     rise_checkpoint_every: int = 2_500
     """also checkpoint every this many env steps in the HL's first --checkpoint-every env steps
-    of learning, where its success climbs from about 0.1 past 0.7 (run lg98-s0: 0.15 at 305k,
-    0.73 at 327.5k): the mediocre checkpoint (nearest --mediocre-success) lies there; 0 = none"""
+    of learning, where its success climbs from near 0 past --mediocre-success: the mediocre
+    checkpoint (nearest --mediocre-success) lies there; 0 = none"""
     seed: int = 0
     """seed of the networks, the exploration and the episodes"""
     out: str | None = None
@@ -136,8 +134,9 @@ class Args:
     hl_buffer_size: int = 300_000
     """HL replay capacity (real and relabelled transitions)"""
     hl_gamma: float = 0.998
-    """discount per env step; an HL segment of L steps is discounted by gamma^L (Eq. 5). At 0.99
-    returns of 230 and 250 steps differ by 1.8, less than the Q noise far from the goal (README)"""
+    """discount per env step; an HL segment of L steps is discounted by gamma^L (Eq. 5); near 1,
+    so that far from the goal the returns of paths of different lengths still differ by more than
+    the Q noise (docs/collector.md)"""
     hl_tau: float = 0.02
     """Polyak rate of the HL target network, every HL gradient step"""
     hl_learning_starts: int = 300_000
@@ -172,8 +171,7 @@ class Args:
     ll_buffer_size: int = 1_000_000
     """LL replay capacity"""
     ll_gamma: float = 0.98
-    """discount of the LL sub-task (0.95 before 2026-12-16: over its LLs the prior-following HL
-    was nearer 0.85, 0.75-0.83, and at most one checkpoint fell in 0.65-0.75, README)"""
+    """discount of the LL sub-task (docs/collector.md)"""
     ll_arrival_speed: float = 12.0
     """the LL's reward for entering its sub-goal tile is exp(-(speed / this)^2), speed in tiles/s:
     an arrival that the next sub-goal can still turn from; 0 = a plain +1"""

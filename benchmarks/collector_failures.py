@@ -14,7 +14,7 @@ for a run's checkpoint_final.pt) and the last one's LL acts under them.
 
     python benchmarks/collector_failures.py --checkpoints collectors/optimal.pt
     python benchmarks/collector_failures.py \
-        --checkpoints runs/collector-t/checkpoint_1{00,05,10,15,20}0000.pt
+        --checkpoints runs/collector-s0/checkpoint_1{00,05,10,15,20}0000.pt
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ Monte-Carlo HL return from h on, on N held-out episodes. Q is learned by TD; her
 reached the goal), and the same held-out R² is printed: what any function of z^I and o_h with this
 architecture reaches on these returns.
 
-    python benchmarks/q_fit_ceiling.py --dataset optimal.npz     # about 3 minutes on one core
+    python benchmarks/q_fit_ceiling.py --dataset optimal.npz
 """
 
 from __future__ import annotations

@@ -1,4 +1,6 @@
-"""Evaluation-time ablations that test the README's stated causes of Table 1 rows far from the paper.
+"""Evaluation-time ablations that test the stated causes of Table 1 rows far from the paper.
+
+The causes and the readings: docs/results.md.
 
 Each test evaluates a trained checkpoint twice on the same setting-1 episodes (Table 1's episodes
 for the run's seed: the same start and goal tiles, the same reset seeds): once as Table 1 does (the
