@@ -2,7 +2,7 @@
 
 A Gaussian policy pi(a | s) is fitted by maximum likelihood to the dataset's actions.
 `--arch mlp`: the LL MLP on the flat features (state, goal offset, 8 neighbour occupancies);
-`--arch vrn`: the VRN trunk over z^I with a widened fully-connected head (common.BCVRN;
+`--arch vrn`: the VRN trunk over z^I with a widened fully-connected head (networks.BCVRN;
 `--vrn-residual` gives it the trunk of the residual VRN, an ablation).
 
     python bc.py --dataset optimal.npz --arch vrn
@@ -17,14 +17,20 @@ import numpy as np
 import torch
 from tqdm import trange
 
+import checkpoints
+import cli
 import common
+import dataset_io
+import evaluation
+import harness
+import networks
 
 ALGORITHMS = {"mlp": "bc", "vrn": "bc_vrn"}
 
 
 @dataclass
-class Args(common.VRNArgs):
-    RANGES: ClassVar[dict] = {**common.VRNArgs.RANGES, "learning_rate": common.POSITIVE}
+class Args(harness.VRNArgs):
+    RANGES: ClassVar[dict] = {**harness.VRNArgs.RANGES, "learning_rate": cli.POSITIVE}
     arch: Literal["mlp", "vrn"] = "mlp"
     """mlp: the LL MLP architecture (BC); vrn: the VRN architecture (BC VRN)"""
     learning_rate: float = 3e-4
@@ -33,17 +39,18 @@ class Args(common.VRNArgs):
 
 def main(args: Args) -> None:
     if args.eval_only:
-        return common.eval_only(args, set(ALGORITHMS.values()))
-    run = common.Run(ALGORITHMS[args.arch], args)
-    common.seed_everything(args.seed)
-    device = common.train_device(args)
-    data = common.load_dataset_or_exit(args.dataset)
+        return harness.eval_only(args, set(ALGORITHMS.values()))
+    run = harness.Run(ALGORITHMS[args.arch], args)
+    harness.seed_everything(args.seed)
+    device = harness.train_device(args)
+    data = dataset_io.load_dataset_or_exit(args.dataset)
     maps = common.dataset_maps(data)
     observations, episodes = data["observations"], data["episode_ids"]
     features = common.ll_features(observations, data["goals"], maps, episodes)
     actions = torch.as_tensor(data["actions"])
 
-    net = common.GaussianMLP() if args.arch == "mlp" else common.BCVRN(residual=args.vrn_residual)
+    net = (networks.GaussianMLP() if args.arch == "mlp"
+           else networks.BCVRN(residual=args.vrn_residual))
     net = net.to(device)
     optimizer = torch.optim.Adam(net.parameters(), lr=args.learning_rate)
     rng = np.random.default_rng(args.seed)
@@ -60,10 +67,10 @@ def main(args: Args) -> None:
         if iteration % 100 == 0:
             run.log(iteration, {"losses/nll": loss.item()})
         if iteration % args.eval_every == 0 or iteration == args.iterations:
-            run.evaluate(iteration, common.FlatPolicy(net.eval()))
+            run.evaluate(iteration, evaluation.FlatPolicy(net.eval()))
             net.train()
-    run.finish(common.flat_entry(net))
+    run.finish(checkpoints.flat_entry(net))
 
 
 if __name__ == "__main__":
-    main(common.cli(Args))
+    main(cli.parse(Args))

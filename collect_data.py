@@ -18,8 +18,6 @@ controller), kept for tests and comparison.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import os
 import time
 from dataclasses import dataclass
@@ -28,8 +26,12 @@ from typing import ClassVar, Literal
 import numpy as np
 from tqdm import tqdm
 
+import checkpoints
+import cli
 import common
+import dataset_io
 import env_pointmaze
+import evaluation
 
 MEDIOCRE_RANDOM_HL = 0.42  # probability that the mediocre expert's HL picks a random direction
 COLLECTORS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "collectors")
@@ -37,9 +39,9 @@ COLLECTORS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "collector
 
 @dataclass
 class Args:
-    RANGES: ClassVar[dict] = {"rollouts_per_pair": common.AT_LEAST_1,
-                              "pairs_per_layout": common.Range(1, 25), "seed": common.NON_NEGATIVE,
-                              "batch": common.AT_LEAST_1, "eval_episodes": common.NON_NEGATIVE}
+    RANGES: ClassVar[dict] = {"rollouts_per_pair": cli.AT_LEAST_1,
+                              "pairs_per_layout": cli.Range(1, 25), "seed": cli.NON_NEGATIVE,
+                              "batch": cli.AT_LEAST_1, "eval_episodes": cli.NON_NEGATIVE}
     quality: Literal["optimal", "mediocre"] = "optimal"
     """which committed collector (collectors/QUALITY.pt) collects; with --collector scripted:
     the scripted expert's HL follows the prior (optimal) or is random 42 % of the time (mediocre)"""
@@ -98,24 +100,10 @@ def controller(features: np.ndarray) -> np.ndarray:
     return np.clip(np.stack([thrust, rotation], axis=1), -1.0, 1.0)
 
 
-class PriorFollowingHL:
-    """The expert HL: the neighbour with the highest prior value (first of N, E, S, W on ties);
-    with probability `random_prob` a uniformly random direction instead."""
-
-    def __init__(self, random_prob: float, seed: int):
-        self.random_prob = random_prob
-        self.rng = np.random.default_rng(seed)
-
-    def __call__(self, z_input: np.ndarray) -> np.ndarray:
-        options = common.readout(z_input[:, 1]).argmax(axis=1)
-        noisy = self.rng.random(len(options)) < self.random_prob
-        options[noisy] = self.rng.integers(common.NUM_OPTIONS, size=int(noisy.sum()))
-        return options
-
-
-def expert(quality: str, seed: int) -> common.HierarchicalPolicy:
+def expert(quality: str, seed: int) -> evaluation.HierarchicalPolicy:
     random_prob = MEDIOCRE_RANDOM_HL if quality == "mediocre" else 0.0
-    return common.HierarchicalPolicy(PriorFollowingHL(random_prob, seed), controller)
+    return evaluation.HierarchicalPolicy(evaluation.PriorFollowingHL(random_prob, seed),
+                                         controller)
 
 
 def collector_path(args: Args) -> str:
@@ -127,19 +115,14 @@ def collector_path(args: Args) -> str:
               "(--collector scripted)")
         path = "scripted"
     if path != "scripted":
-        entry = common.load_checkpoint_or_exit(path)["policy"]
+        entry = checkpoints.load_checkpoint_or_exit(path)["policy"]
         if entry["kind"] != "hierarchical":
-            common.exit_with_error(f"{path}: not a hierarchical policy")
+            cli.exit_with_error(f"{path}: not a hierarchical policy")
     return path
 
 
-def collecting_policy(path: str, quality: str, seed: int) -> common.HierarchicalPolicy:
-    return expert(quality, seed) if path == "scripted" else common.load_policy(path)
-
-
-def sha256(path: str) -> str:
-    with open(path, "rb") as f:
-        return hashlib.sha256(f.read()).hexdigest()
+def collecting_policy(path: str, quality: str, seed: int) -> evaluation.HierarchicalPolicy:
+    return expert(quality, seed) if path == "scripted" else checkpoints.load_policy(path)
 
 
 def diagnostics(data: dict) -> dict:
@@ -166,7 +149,7 @@ def collect(args: Args) -> dict:
     with tqdm(total=len(episodes), desc=f"collect {args.quality}", unit="ep") as bar:
         for start in range(0, len(episodes), args.batch):
             chunk = episodes[start:start + args.batch]
-            result = common.rollout(policy, chunk, seed=args.seed * 10**6 + start, record=True)
+            result = evaluation.rollout(policy, chunk, seed=args.seed * 10**6 + start, record=True)
             for key in parts:
                 parts[key].extend(result.transitions[key])
             successes.extend(result.successes.tolist())
@@ -194,22 +177,22 @@ def collect(args: Args) -> dict:
         "meta": {"quality": args.quality, "seed": args.seed,
                  "dt": env_pointmaze.TIMESTEP * env_pointmaze.FRAME_SKIP,
                  "collector": path if path == "scripted" else os.path.relpath(path),
-                 "collector_sha256": None if path == "scripted" else sha256(path)},
+                 "collector_sha256": None if path == "scripted" else checkpoints.sha256(path)},
     }
 
 
 def main(args: Args) -> None:
     out = args.out or f"{args.quality}.npz"
-    common.check_writable(out, "--out")
+    cli.check_writable(out, "--out")
     if args.minari is not None:
-        common.check_minari_name(args.minari, "--minari")
+        dataset_io.check_minari_name(args.minari, "--minari")
     t0 = time.time()
     data = collect(args)
     meta = data["meta"]
     meta["success_rate"] = float(data["terminals"].sum() / len(data["layout_ids"]))
     meta.update(diagnostics(data))
-    data["meta"] = common.dataset_meta(**meta)
-    common.save_dataset(out, data)
+    data["meta"] = dataset_io.dataset_meta(**meta)
+    dataset_io.save_dataset(out, data)
     print(f"wrote {out}: {len(data['layout_ids'])} episodes, {len(data['actions'])} transitions, "
           f"success rate {meta['success_rate']:.3f}, {time.time() - t0:.1f} s")
     print(f"collector {meta['collector']} (sha256 {meta['collector_sha256']}): heuristic labels "
@@ -217,13 +200,13 @@ def main(args: Args) -> None:
           f"{meta['hl_decisions']} HL decisions; {meta['differs_from_prior']:.3f} of them are not "
           "a best neighbour of the prior")
     if args.minari is not None:
-        common.export_minari(args.minari, common.load_dataset(out), out)
+        dataset_io.export_minari(args.minari, dataset_io.load_dataset(out), out)
     if args.eval_episodes > 0:
         policy = collecting_policy(meta["collector"], args.quality, args.seed + 1)
-        results = common.evaluate_settings(policy, args.eval_episodes, seed=12345)
+        results = evaluation.evaluate_settings(policy, args.eval_episodes, seed=12345)
         print("collector success rates: " + ", ".join(
             f"setting {s}: {r['success_rate']:.3f}" for s, r in results.items()))
 
 
 if __name__ == "__main__":
-    main(common.cli(Args))
+    main(cli.parse(Args))

@@ -1,4 +1,4 @@
-"""Write a dataset into the local Minari store (README: Minari).
+"""Write a dataset into the local Minari store (docs/datasets.md, Minari).
 
 Then `minari.load_dataset(NAME)` opens it (`recover_environment()` gives PointMazeNav-v0, each
 episode's reset options hold its layout, start and goal tiles), and every training script reads
@@ -13,7 +13,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import common
+import cli
+import dataset_io
 
 
 @dataclass
@@ -25,9 +26,9 @@ class Args:
 
 
 def main(args: Args) -> None:
-    common.check_minari_name(args.name, "--name")
-    common.export_minari(args.name, common.load_dataset_or_exit(args.dataset), args.dataset)
+    dataset_io.check_minari_name(args.name, "--name")
+    dataset_io.export_minari(args.name, dataset_io.load_dataset_or_exit(args.dataset), args.dataset)
 
 
 if __name__ == "__main__":
-    main(common.cli(Args))
+    main(cli.parse(Args))

@@ -21,27 +21,33 @@ import torch
 import torch.nn.functional as F
 from tqdm import trange
 
+import checkpoints
+import cli
 import common
+import dataset_io
+import evaluation
+import harness
+import networks
 
 ALGORITHM = "hbcq"
 
 
 @dataclass
-class Args(common.BCQArgs):
+class Args(harness.BCQArgs):
     init_from_stage1: bool = False
     """start Q from the stage-1 HL weights (as stage 2 does) instead of a random initialisation"""
 
 
-def hbcq_losses(q: common.VRN, target: common.VRN, imitation: common.VRN,
+def hbcq_losses(q: networks.VRN, target: networks.VRN, imitation: networks.VRN,
                 segments: common.HLData, labels: torch.Tensor, index: np.ndarray, args: Args):
     """The losses of segments `index` with labels o-bar (B,): the Huber TD error of the labelled
     option (Eq. 17) towards the target of Eq. (13)-(14), and the imitation model's cross-entropy.
     Returns (td_loss, imitation_loss, Q(z^I, o-bar) (B,))."""
     z, z_next, rewards, discounts, dones = common.hl_transitions(segments, index,
-                                                                 common.device_of(q))
+                                                                 networks.device_of(q))
     with torch.no_grad():
-        y = common.bcq_target(q.scores(z_next), target.scores(z_next), imitation.scores(z_next),
-                              rewards, discounts, dones, args.threshold)  # Eq. (13)-(14)
+        y = networks.bcq_target(q.scores(z_next), target.scores(z_next), imitation.scores(z_next),
+                                rewards, discounts, dones, args.threshold)  # Eq. (13)-(14)
     q_labelled = q.scores(z).gather(1, labels[:, None])[:, 0]
     td_loss = F.huber_loss(q_labelled, y, delta=args.kappa)  # Eq. (17)
     imitation_loss = F.cross_entropy(imitation.scores(z), labels)  # the generative model
@@ -50,17 +56,17 @@ def hbcq_losses(q: common.VRN, target: common.VRN, imitation: common.VRN,
 
 def main(args: Args) -> None:
     if args.eval_only:
-        return common.eval_only(args, {ALGORITHM})
-    run = common.Run(ALGORITHM, args)
-    entry = common.stage1_entry_or_exit(args, uses_hl=args.init_from_stage1)
-    common.seed_everything(args.seed)
-    device = common.train_device(args)
-    ll = common.build_network(entry["ll"]).to(device).requires_grad_(False)
-    q = (common.build_network(entry["hl"]) if args.init_from_stage1
-         else common.VRN(residual=args.vrn_residual)).to(device).train()
+        return harness.eval_only(args, {ALGORITHM})
+    run = harness.Run(ALGORITHM, args)
+    entry = checkpoints.stage1_entry_or_exit(args, uses_hl=args.init_from_stage1)
+    harness.seed_everything(args.seed)
+    device = harness.train_device(args)
+    ll = networks.build_network(entry["ll"]).to(device).requires_grad_(False)
+    q = (networks.build_network(entry["hl"]) if args.init_from_stage1
+         else networks.VRN(residual=args.vrn_residual)).to(device).train()
     target = copy.deepcopy(q).requires_grad_(False)
-    imitation = common.VRN(residual=args.vrn_residual).to(device)
-    segments = common.hl_dataset(common.load_dataset_or_exit(args.dataset), args.gamma)
+    imitation = networks.VRN(residual=args.vrn_residual).to(device)
+    segments = common.hl_dataset(dataset_io.load_dataset_or_exit(args.dataset), args.gamma)
     labels = torch.as_tensor(segments.labels, device=device)
 
     optimizer = torch.optim.Adam([*q.parameters(), *imitation.parameters()], lr=args.learning_rate)
@@ -73,7 +79,7 @@ def main(args: Args) -> None:
         optimizer.zero_grad()
         (td_loss + imitation_loss).backward()
         optimizer.step()
-        common.polyak_update(target, q, args.tau)
+        networks.polyak_update(target, q, args.tau)
         if iteration % 100 == 0:
             run.log(iteration, {"losses/td": td_loss.item(),
                                 "losses/imitation": imitation_loss.item(),
@@ -81,11 +87,12 @@ def main(args: Args) -> None:
         if iteration % args.eval_every == 0 or iteration == args.iterations:
             q.eval()
             imitation.eval()
-            run.evaluate(iteration, common.hierarchical_policy(q, ll, imitation, args.threshold))
+            run.evaluate(iteration,
+                         evaluation.hierarchical_policy(q, ll, imitation, args.threshold))
             q.train()
             imitation.train()
-    run.finish(common.hierarchical_entry(q, ll, imitation, args.threshold))
+    run.finish(checkpoints.hierarchical_entry(q, ll, imitation, args.threshold))
 
 
 if __name__ == "__main__":
-    main(common.cli(Args))
+    main(cli.parse(Args))

@@ -20,14 +20,20 @@ import torch
 import torch.nn.functional as F
 from tqdm import trange
 
+import checkpoints
+import cli
 import common
+import dataset_io
+import evaluation
+import harness
+import networks
 
 ALGORITHM = "hhim"
 
 
 @dataclass
-class Args(common.VRNArgs):
-    RANGES: ClassVar[dict] = {**common.VRNArgs.RANGES, "learning_rate": common.POSITIVE}
+class Args(harness.VRNArgs):
+    RANGES: ClassVar[dict] = {**harness.VRNArgs.RANGES, "learning_rate": cli.POSITIVE}
     iterations: int = 10000
     """gradient steps (the paper: 10000 for the HHIM row, 2500 as the init of stage 1)"""
     batch_size: int = 256
@@ -36,12 +42,12 @@ class Args(common.VRNArgs):
     """Adam learning rate of both levels"""
 
 
-def hhim_losses(hl: common.VRN, ll: common.GaussianMLP, segments: common.HLData,
+def hhim_losses(hl: networks.VRN, ll: networks.GaussianMLP, segments: common.HLData,
                 index: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
     """The losses of segments `index`: the HL cross-entropy to the labels o-bar (Eq. 15) and the
     LL negative log-likelihood of each segment's actions towards the sub-goal of its label,
     summed over its steps (Eq. 16); both averaged over the segments."""
-    device = common.device_of(hl)
+    device = networks.device_of(hl)
     labels = segments.labels[index]
     z = torch.as_tensor(segments.z_start(index), device=device)
     hl_loss = F.cross_entropy(hl.scores(z), torch.as_tensor(labels, device=device))  # Eq. (15)
@@ -53,14 +59,14 @@ def hhim_losses(hl: common.VRN, ll: common.GaussianMLP, segments: common.HLData,
 
 def main(args: Args) -> None:
     if args.eval_only:
-        return common.eval_only(args, {ALGORITHM})
-    run = common.Run(ALGORITHM, args)
-    common.seed_everything(args.seed)
-    device = common.train_device(args)
-    segments = common.hl_dataset(common.load_dataset_or_exit(args.dataset))
+        return harness.eval_only(args, {ALGORITHM})
+    run = harness.Run(ALGORITHM, args)
+    harness.seed_everything(args.seed)
+    device = harness.train_device(args)
+    segments = common.hl_dataset(dataset_io.load_dataset_or_exit(args.dataset))
 
-    hl = common.VRN(residual=args.vrn_residual).to(device)
-    ll = common.GaussianMLP().to(device)
+    hl = networks.VRN(residual=args.vrn_residual).to(device)
+    ll = networks.GaussianMLP().to(device)
     optimizer = torch.optim.Adam([*hl.parameters(), *ll.parameters()], lr=args.learning_rate)
     rng = np.random.default_rng(args.seed)
 
@@ -74,11 +80,11 @@ def main(args: Args) -> None:
             run.log(iteration, {"losses/hl_cross_entropy": hl_loss.item(),
                                 "losses/ll_nll": ll_loss.item()})
         if iteration % args.eval_every == 0 or iteration == args.iterations:
-            run.evaluate(iteration, common.hierarchical_policy(hl.eval(), ll.eval()))
+            run.evaluate(iteration, evaluation.hierarchical_policy(hl.eval(), ll.eval()))
             hl.train()
             ll.train()
-    run.finish(common.hierarchical_entry(hl, ll))
+    run.finish(checkpoints.hierarchical_entry(hl, ll))
 
 
 if __name__ == "__main__":
-    main(common.cli(Args))
+    main(cli.parse(Args))

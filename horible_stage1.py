@@ -22,16 +22,22 @@ import numpy as np
 import torch
 from tqdm import tqdm, trange
 
+import checkpoints
+import cli
 import common
+import dataset_io
+import evaluation
+import harness
+import networks
 
 ALGORITHMS = {False: "stage1", True: "stage1_init"}  # keyed by whether --init is given
 
 
 @dataclass
-class Args(common.VRNArgs):
-    RANGES: ClassVar[dict] = {**common.VRNArgs.RANGES, "learning_rate_hl": common.POSITIVE,
-                              "learning_rate_ll": common.POSITIVE, "k_hl": common.AT_LEAST_1,
-                              "k_ll": common.AT_LEAST_1, "accuracy_segments": common.AT_LEAST_1}
+class Args(harness.VRNArgs):
+    RANGES: ClassVar[dict] = {**harness.VRNArgs.RANGES, "learning_rate_hl": cli.POSITIVE,
+                              "learning_rate_ll": cli.POSITIVE, "k_hl": cli.AT_LEAST_1,
+                              "k_ll": cli.AT_LEAST_1, "accuracy_segments": cli.AT_LEAST_1}
     init: str | None = None
     """an hhim.py checkpoint whose HL and LL weights initialise Theta (default: random init)"""
     batch_size: int = 256
@@ -48,7 +54,7 @@ class Args(common.VRNArgs):
     """size of the fixed random subset of segments on which the option recovery is measured"""
 
 
-def em_losses(hl: common.VRN, ll: common.GaussianMLP, segments: common.HLData,
+def em_losses(hl: networks.VRN, ll: networks.GaussianMLP, segments: common.HLData,
               index: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """One EM iteration's losses on segments `index`: the E-step's posteriors (Eq. 4, under the
     current parameters Theta^old, without gradient), the HL loss (Eq. 8) and the LL loss (Eq. 9)
@@ -61,7 +67,7 @@ def em_losses(hl: common.VRN, ll: common.GaussianMLP, segments: common.HLData,
     return hl_loss, ll_loss, posterior
 
 
-def option_recovery(hl: common.VRN, ll: common.GaussianMLP, segments: common.HLData,
+def option_recovery(hl: networks.VRN, ll: networks.GaussianMLP, segments: common.HLData,
                     index: np.ndarray) -> dict:
     """Diagnostics: agreement of the posterior's argmax (Eq. 4) with the expert's HL actions."""
     predicted = common.segment_posteriors(hl, ll, segments, index).argmax(axis=1)
@@ -73,19 +79,19 @@ def option_recovery(hl: common.VRN, ll: common.GaussianMLP, segments: common.HLD
 
 def main(args: Args) -> None:
     if args.eval_only:
-        return common.eval_only(args, set(ALGORITHMS.values()))
-    run = common.Run(ALGORITHMS[args.init is not None], args)
-    common.seed_everything(args.seed)
-    device = common.train_device(args)
+        return harness.eval_only(args, set(ALGORITHMS.values()))
+    run = harness.Run(ALGORITHMS[args.init is not None], args)
+    harness.seed_everything(args.seed)
+    device = harness.train_device(args)
     torch.set_flush_denormal(True)  # posteriors of ~1e-40 (denormals) slow the LL backward 2x
     if args.init is None:
-        hl, ll = common.VRN(residual=args.vrn_residual), common.GaussianMLP()
+        hl, ll = networks.VRN(residual=args.vrn_residual), networks.GaussianMLP()
     else:
-        entry = common.hierarchical_entry_or_exit(args.init, {"hhim"}, args, "--init")
-        hl, ll = common.build_network(entry["hl"]), common.build_network(entry["ll"])
+        entry = checkpoints.hierarchical_entry_or_exit(args.init, {"hhim"}, args, "--init")
+        hl, ll = networks.build_network(entry["hl"]), networks.build_network(entry["ll"])
     hl, ll = hl.to(device).train(), ll.to(device).train()
-    segments = common.hl_dataset(common.load_dataset_or_exit(args.dataset))
-    accuracy_index = np.random.default_rng(common.EVAL_SEED).choice(
+    segments = common.hl_dataset(dataset_io.load_dataset_or_exit(args.dataset))
+    accuracy_index = np.random.default_rng(evaluation.EVAL_SEED).choice(
         len(segments), size=min(args.accuracy_segments, len(segments)), replace=False)
 
     optimizer_hl = torch.optim.Adam(hl.parameters(), lr=args.learning_rate_hl)
@@ -108,7 +114,7 @@ def main(args: Args) -> None:
         if iteration % args.eval_every == 0 or iteration == args.iterations:
             hl.eval()
             ll.eval()
-            run.evaluate(iteration, common.hierarchical_policy(hl, ll))
+            run.evaluate(iteration, evaluation.hierarchical_policy(hl, ll))
             recovery = option_recovery(hl, ll, segments, accuracy_index)
             run.log(iteration, {f"diagnostics/{k}": v for k, v in recovery.items()
                                 if k != "best_permutation"})
@@ -118,8 +124,8 @@ def main(args: Args) -> None:
                        f"{recovery['best_permutation']}")
             hl.train()
             ll.train()
-    run.finish(common.hierarchical_entry(hl, ll), **recovery)
+    run.finish(checkpoints.hierarchical_entry(hl, ll), **recovery)
 
 
 if __name__ == "__main__":
-    main(common.cli(Args))
+    main(cli.parse(Args))

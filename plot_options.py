@@ -20,7 +20,11 @@ import numpy as np
 import torch
 from matplotlib.figure import Figure
 
+import checkpoints
+import cli
 import common
+import evaluation
+import networks
 from env_pointmaze import PointMazeEnv
 
 ORIENTATIONS = (0.0, np.pi / 2, np.pi, -np.pi / 2)
@@ -31,7 +35,7 @@ GOAL = (1, 1)  # far from the straight lines through the centre; only the unused
 
 @dataclass
 class Args:
-    RANGES: ClassVar[dict] = {"steps": common.AT_LEAST_1}
+    RANGES: ClassVar[dict] = {"steps": cli.AT_LEAST_1}
     checkpoint: str
     """a checkpoint of any hierarchical script (hhim, stage 1, stage 2, hbcq)"""
     out: str = "options.png"
@@ -58,7 +62,7 @@ def option_trajectories(low_level, steps: int) -> np.ndarray:
             mujoco.mj_forward(env.model, env.data)
         obs = {"state": np.stack([env.state() for env in envs]),
                "goal": np.tile(GOAL, (len(envs), 1)), "layout": np.stack([layout] * len(envs))}
-        policy = common.HierarchicalPolicy(lambda z, o=option: np.full(len(z), o), low_level)
+        policy = evaluation.HierarchicalPolicy(lambda z, o=option: np.full(len(z), o), low_level)
         policy.reset(obs)
         for t in range(steps):
             paths[option, :, t] = obs["state"][:, :2]
@@ -90,12 +94,12 @@ def plot(paths: np.ndarray, title: str, out: str) -> None:
 
 
 def main(args: Args) -> None:
-    common.check_writable(args.out, "--out")
-    checkpoint = common.load_checkpoint_or_exit(args.checkpoint)
+    cli.check_writable(args.out, "--out")
+    checkpoint = checkpoints.load_checkpoint_or_exit(args.checkpoint)
     if checkpoint["policy"]["kind"] != "hierarchical":
-        common.exit_with_error(f"{args.checkpoint}: a '{checkpoint['algorithm']}' checkpoint has "
-                               "no LL policy conditioned on HL actions")
-    ll = common.build_network(checkpoint["policy"]["ll"])
+        cli.exit_with_error(f"{args.checkpoint}: a '{checkpoint['algorithm']}' checkpoint has "
+                            "no LL policy conditioned on HL actions")
+    ll = networks.build_network(checkpoint["policy"]["ll"])
 
     def low_level(features: np.ndarray) -> np.ndarray:
         with torch.no_grad():
@@ -107,4 +111,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(common.cli(Args))
+    main(cli.parse(Args))

@@ -1,9 +1,10 @@
 """An animated GIF of one evaluation episode, played by one or more policies side by side.
 
 The episode is the evaluation's: episode --episode of setting --setting among those that a run
-with --seed and --eval-episodes evaluates (common.setting_episodes at common.eval_seed(seed)), run
-as common.evaluate runs it: common.rollout of all the setting's episodes in one batch, the same
-reset seeds, and episode --episode picked out (run alone it would round differently and drift).
+with --seed and --eval-episodes evaluates (evaluation.setting_episodes at
+evaluation.eval_seed(seed)), run as evaluation.evaluate runs it: evaluation.rollout of all the
+setting's episodes in one batch, the same reset seeds, and episode --episode picked out (run
+alone it would round differently and drift).
 One panel per --checkpoint, titled with the checkpoint's algorithm: walls, the goal tile (green),
 the agent (red, heading in white) and its trail (blue), the prior's shortest path from the agent's
 tile to the goal (light blue) and, for a hierarchical policy, the HL's current sub-goal tile
@@ -23,7 +24,10 @@ import numpy as np
 import tyro
 from PIL import Image, ImageDraw
 
+import checkpoints
+import cli
 import common
+import evaluation
 from env_pointmaze import render_topdown
 
 BACKGROUND = (235, 235, 235)  # render_topdown's free tiles
@@ -34,10 +38,10 @@ TITLE, GAP, BORDER = 16, 4, 3  # pixels: title band, space between panels, outco
 
 @dataclass
 class Args:
-    RANGES: ClassVar[dict] = {"setting": common.Range(1, 3), "episode": common.NON_NEGATIVE,
-                              "seed": common.NON_NEGATIVE, "eval_episodes": common.AT_LEAST_1,
-                              "every": common.AT_LEAST_1, "fps": common.AT_LEAST_1,
-                              "tile_pixels": common.Range(4)}
+    RANGES: ClassVar[dict] = {"setting": cli.Range(1, 3), "episode": cli.NON_NEGATIVE,
+                              "seed": cli.NON_NEGATIVE, "eval_episodes": cli.AT_LEAST_1,
+                              "every": cli.AT_LEAST_1, "fps": cli.AT_LEAST_1,
+                              "tile_pixels": cli.Range(4)}
     checkpoint: Annotated[list[str], tyro.conf.UseAppendAction]
     """a checkpoint of any training script; give it once per panel (e.g. HORIBLe-VRN's, then
     BC's)"""
@@ -46,7 +50,7 @@ class Args:
     episode: int = 0
     """index of the episode among the setting's evaluation episodes"""
     seed: int = 0
-    """the --seed of the run whose evaluation episode this is (common.eval_seed)"""
+    """the --seed of the run whose evaluation episode this is (evaluation.eval_seed)"""
     eval_episodes: int = 10
     """the run's --eval-episodes (episodes per layout), which fix the setting's episodes"""
     out: str = "rollout.gif"
@@ -59,10 +63,11 @@ class Args:
     """pixels per tile side (a panel is 25 tiles wide)"""
 
 
-class Recorder(common.Policy):
-    """Drives `policy` for common.rollout, keeping the HL's sub-goal tiles (B, 2) of every step."""
+class Recorder(evaluation.Policy):
+    """Drives `policy` for evaluation.rollout, keeping the HL's sub-goal tiles (B, 2) of every
+    step."""
 
-    def __init__(self, policy: common.Policy):
+    def __init__(self, policy: evaluation.Policy):
         self.policy, self.subgoals = policy, []
 
     def reset(self, obs: dict) -> None:
@@ -70,18 +75,18 @@ class Recorder(common.Policy):
 
     def act(self, obs: dict) -> np.ndarray:
         actions = self.policy.act(obs)
-        if isinstance(self.policy, common.HierarchicalPolicy):
+        if isinstance(self.policy, evaluation.HierarchicalPolicy):
             policy = self.policy
             self.subgoals.append(policy.segment_tiles + common.DIRECTIONS[policy.options])
         return actions
 
 
-def play(policy: common.Policy, episodes: list, reset_seed: int, k: int) -> dict:
+def play(policy: evaluation.Policy, episodes: list, reset_seed: int, k: int) -> dict:
     """Episode k as the evaluation runs it, in the batch of all `episodes` (a rollout of the episode
     alone rounds differently and drifts from it): its T + 1 states, the sub-goal of each step
     (None for a flat policy), success and length."""
     recorder = Recorder(policy)
-    result = common.rollout(recorder, episodes, reset_seed, record=True)
+    result = evaluation.rollout(recorder, episodes, reset_seed, record=True)
     steps, length = result.transitions, int(result.lengths[k])
     states = np.concatenate([steps["observations"][k], steps["next_observations"][k][-1:]])
     return {"states": states,
@@ -149,19 +154,19 @@ def outcome(run: dict) -> str:
 
 def main(args: Args) -> None:
     if not args.checkpoint:
-        common.exit_with_error("--checkpoint PATH is required (once per panel)")
-    common.check_writable(args.out, "--out")
-    checkpoints = [common.load_checkpoint_or_exit(path) for path in args.checkpoint]
-    episodes, reset_seed = common.setting_episodes(args.setting, args.eval_episodes,
-                                                   common.eval_seed(args.seed))
+        cli.exit_with_error("--checkpoint PATH is required (once per panel)")
+    cli.check_writable(args.out, "--out")
+    loaded = [checkpoints.load_checkpoint_or_exit(path) for path in args.checkpoint]
+    episodes, reset_seed = evaluation.setting_episodes(args.setting, args.eval_episodes,
+                                                       evaluation.eval_seed(args.seed))
     if args.episode >= len(episodes):
-        common.exit_with_error(f"--episode {args.episode}: setting {args.setting} has "
-                               f"{len(episodes)} evaluation episodes (0..{len(episodes) - 1})")
+        cli.exit_with_error(f"--episode {args.episode}: setting {args.setting} has "
+                            f"{len(episodes)} evaluation episodes (0..{len(episodes) - 1})")
     episode = episodes[args.episode]
     layout, goal = common.layout_array(episode[0]), episode[2]
     prior, px = common.cached_prior(layout, goal), args.tile_pixels
-    runs = [play(common.policy_from_entry(c["policy"]), episodes, reset_seed, args.episode)
-            for c in checkpoints]
+    runs = [play(checkpoints.policy_from_entry(c["policy"]), episodes, reset_seed, args.episode)
+            for c in loaded]
     trails = [trail_pixels(run["states"], px) for run in runs]
     last = max(run["length"] for run in runs)
     times = sorted({*range(0, last + 1, args.every), last})
@@ -170,7 +175,7 @@ def main(args: Args) -> None:
     for t in times:
         canvas = Image.new("RGB", (len(runs) * (size + GAP) - GAP, TITLE + size), "white")
         draw = ImageDraw.Draw(canvas)
-        for k, (run, checkpoint, trail) in enumerate(zip(runs, checkpoints, trails)):
+        for k, (run, checkpoint, trail) in enumerate(zip(runs, loaded, trails)):
             left = k * (size + GAP)
             canvas.paste(Image.fromarray(draw_panel(run, layout, goal, prior, t, px, trail)),
                          (left, TITLE))
@@ -182,9 +187,9 @@ def main(args: Args) -> None:
     lid, start, _ = episode
     print(f"wrote {args.out}: setting {args.setting} episode {args.episode} (layout {lid}, "
           f"start {tuple(start)}, goal {tuple(goal)}), {len(frames)} frames")
-    for path, checkpoint, run in zip(args.checkpoint, checkpoints, runs):
+    for path, checkpoint, run in zip(args.checkpoint, loaded, runs):
         print(f"  {checkpoint['algorithm']} ({path}): {outcome(run)}")
 
 
 if __name__ == "__main__":
-    main(common.cli(Args))
+    main(cli.parse(Args))

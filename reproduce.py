@@ -28,6 +28,8 @@ from typing import ClassVar, Literal
 
 import numpy as np
 
+import checkpoints
+import cli
 import common
 
 ROOT = os.path.dirname(os.path.abspath(__file__))
@@ -54,7 +56,7 @@ PRESETS = {
 
 @dataclass
 class Args:
-    RANGES: ClassVar[dict] = {"seeds": common.AT_LEAST_1, "workers": common.AT_LEAST_1}
+    RANGES: ClassVar[dict] = {"seeds": cli.AT_LEAST_1, "workers": cli.AT_LEAST_1}
     preset: Literal["quick", "paper", "smoke"] = "paper"
     """quick: 1 seed, short runs, 5 evaluation episodes per layout; paper: 10 seeds, the paper's
     iteration counts (10000; 2500 for the HHIM initialisation of stage 1); smoke: 4 iterations
@@ -117,7 +119,7 @@ def build_jobs(args: Args) -> list[Job]:
 def other_physics(job: Job) -> str | None:
     """Why a finished job's file must not be reused (None: it may): the dataset's `meta` records
     other physics than the world's now (only `meta` is read: a full load_dataset is slow), or the
-    run's checkpoint.pt does not load (common.load_checkpoint: other physics, unreadable)."""
+    run's checkpoint.pt does not load (checkpoints.load_checkpoint: other physics, unreadable)."""
     if job.done_file.endswith(".npz"):
         with np.load(job.done_file) as data:
             recorded = json.loads(str(data["meta"])).get("physics") if "meta" in data else None
@@ -126,7 +128,7 @@ def other_physics(job: Job) -> str | None:
     path = os.path.join(os.path.dirname(job.done_file), "checkpoint.pt")
     try:
         if os.path.exists(path):
-            common.load_checkpoint(path)
+            checkpoints.load_checkpoint(path)
     except ValueError as error:
         return str(error)
     return None
@@ -255,7 +257,7 @@ def fidelity(table, paper) -> dict:
 
 def write_report(args: Args, seconds: float) -> str:
     table = aggregate(os.path.join(args.results, "runs"))
-    paper = json.load(open(os.path.join(ROOT, "results", "paper_table1.json")))["rows"]
+    paper = json.load(open(os.path.join(ROOT, "paper_table1.json")))["rows"]
     seeds = sorted({v["seeds"] for v in table.values()}) or [0]
     header = ("| row | " + " | ".join(f"{d} {s[-1]}" for d in DATASETS for s in SETTINGS) + " |\n"
               + "|---" * 7 + "|\n")
@@ -342,19 +344,19 @@ def main(args: Args) -> None:
     start = time.time()
     if args.results is None:
         args.results = os.path.join("results", *([] if args.preset == "paper" else [args.preset]))
-    common.check_writable(args.results, "--results", folder=True)
+    cli.check_writable(args.results, "--results", folder=True)
     if args.table_only and not aggregate(os.path.join(args.results, "runs")):
-        common.exit_with_error(f"--table-only: no finished runs (RUN/results.json) in "
-                               f"{os.path.join(args.results, 'runs')} to tabulate")
+        cli.exit_with_error(f"--table-only: no finished runs (RUN/results.json) in "
+                            f"{os.path.join(args.results, 'runs')} to tabulate")
     os.makedirs(args.results, exist_ok=True)
     if not args.table_only:
-        common.check_writable(args.data_dir, "--data-dir", folder=True)
+        cli.check_writable(args.data_dir, "--data-dir", folder=True)
         jobs = build_jobs(args)
         stale = [why for job in jobs
                  if os.path.exists(job.done_file) and (why := other_physics(job))]
         if stale:
-            common.exit_with_error(f"{stale[0]} ({len(stale)} finished files so): they cannot be "
-                                   "reused; give a fresh --results (and --data-dir)")
+            cli.exit_with_error(f"{stale[0]} ({len(stale)} finished files so): they cannot be "
+                                "reused; give a fresh --results (and --data-dir)")
         if args.dask:
             from dask.distributed import Client, LocalCluster
             cluster = (LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=False,
@@ -376,4 +378,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(common.cli(Args))
+    main(cli.parse(Args))

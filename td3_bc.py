@@ -21,16 +21,22 @@ import torch.nn as nn
 import torch.nn.functional as F
 from tqdm import trange
 
+import checkpoints
+import cli
 import common
+import dataset_io
+import evaluation
+import harness
+import networks
 
 
 @dataclass
-class Args(common.TrainArgs):
-    RANGES: ClassVar[dict] = {**common.TrainArgs.RANGES, "learning_rate": common.POSITIVE,
-                              "gamma": common.UNIT, "tau": common.UNIT_OPEN_LOW,
-                              "policy_noise": common.NON_NEGATIVE,
-                              "noise_clip": common.NON_NEGATIVE, "policy_delay": common.AT_LEAST_1,
-                              "alpha": common.NON_NEGATIVE}
+class Args(harness.TrainArgs):
+    RANGES: ClassVar[dict] = {**harness.TrainArgs.RANGES, "learning_rate": cli.POSITIVE,
+                              "gamma": cli.UNIT, "tau": cli.UNIT_OPEN_LOW,
+                              "policy_noise": cli.NON_NEGATIVE,
+                              "noise_clip": cli.NON_NEGATIVE, "policy_delay": cli.AT_LEAST_1,
+                              "alpha": cli.NON_NEGATIVE}
     learning_rate: float = 3e-4
     """Adam learning rate of actor and critics"""
     gamma: float = 0.99
@@ -54,7 +60,7 @@ class Critic(nn.Module):
         super().__init__()
         self.register_buffer("feature_mean", feature_mean)
         self.register_buffer("feature_std", feature_std)
-        self.q1, self.q2 = (common.mlp(common.FEATURE_DIM + 2, 1) for _ in range(2))
+        self.q1, self.q2 = (networks.mlp(common.FEATURE_DIM + 2, 1) for _ in range(2))
 
     def forward(self, features, actions):
         x = torch.cat([(features - self.feature_mean) / self.feature_std, actions], dim=1)
@@ -66,7 +72,7 @@ class TD3BC:
 
     def __init__(self, args: Args, feature_mean: torch.Tensor, feature_std: torch.Tensor):
         self.args = args
-        self.actor = common.DeterministicMLP().to(feature_mean.device)
+        self.actor = networks.DeterministicMLP().to(feature_mean.device)
         self.actor.feature_mean.copy_(feature_mean)
         self.actor.feature_std.copy_(feature_std)
         self.critic = Critic(feature_mean, feature_std).to(feature_mean.device)
@@ -97,19 +103,19 @@ class TD3BC:
             self.actor_optimizer.zero_grad()
             self.actor_loss.backward()
             self.actor_optimizer.step()
-            common.polyak_update(self.critic_target, self.critic, args.tau)
-            common.polyak_update(self.actor_target, self.actor, args.tau)
+            networks.polyak_update(self.critic_target, self.critic, args.tau)
+            networks.polyak_update(self.actor_target, self.actor, args.tau)
         return {"losses/critic": critic_loss, "losses/actor": self.actor_loss,
                 "charts/q_mean": q1.mean()}
 
 
 def main(args: Args) -> None:
     if args.eval_only:
-        return common.eval_only(args, {"td3_bc"})
-    run = common.Run("td3_bc", args)
-    common.seed_everything(args.seed)
-    device = common.train_device(args)
-    data = common.load_dataset_or_exit(args.dataset)
+        return harness.eval_only(args, {"td3_bc"})
+    run = harness.Run("td3_bc", args)
+    harness.seed_everything(args.seed)
+    device = harness.train_device(args)
+    data = dataset_io.load_dataset_or_exit(args.dataset)
     maps = common.dataset_maps(data)
     features = common.ll_features(data["observations"], data["goals"], maps, data["episode_ids"])
     next_features = common.ll_features(data["next_observations"], data["goals"], maps,
@@ -127,10 +133,10 @@ def main(args: Args) -> None:
         if iteration % 100 == 0:
             run.log(iteration, {k: v.item() for k, v in losses.items()})
         if iteration % args.eval_every == 0 or iteration == args.iterations:
-            run.evaluate(iteration, common.FlatPolicy(agent.actor.eval()))
+            run.evaluate(iteration, evaluation.FlatPolicy(agent.actor.eval()))
             agent.actor.train()
-    run.finish(common.flat_entry(agent.actor))
+    run.finish(checkpoints.flat_entry(agent.actor))
 
 
 if __name__ == "__main__":
-    main(common.cli(Args))
+    main(cli.parse(Args))

@@ -1,11 +1,11 @@
 """The data collector of Sect. 5.2: a hierarchical policy (Sect. 3.2) trained online on setting 1.
 
-HL: the VRN (non-residual form, `common.VRN(residual=False, mask_walls=True)`: it chooses only
+HL: the VRN (non-residual form, `networks.VRN(residual=False, mask_walls=True)`: it chooses only
 among the free neighbours) trained by double DQN [34] (squared TD error) with HER [1] ("future"
 goals: tiles the episode reached later, the prior recomputed for each), acting by epsilon-greedy
 argmax while training and by argmax when evaluated. LL: the MLP
-`common.SquashedGaussianMLP` trained by SAC [17] (twin critics, automatic entropy tuning) on the
-sub-goal task. The HL decides exactly at Algorithm 1's segment starts (episode start, tile change,
+`networks.SquashedGaussianMLP` trained by SAC [17] (`online_rl.SAC`: twin critics, automatic
+entropy tuning) on the sub-goal task. The HL decides exactly at Algorithm 1's segment starts (episode start, tile change,
 H steps), from the same z^I (`common.vrn_input`), and the LL sees the same features
 (`common.ll_features`) as the offline learners, so its data fits their generative model.
 
@@ -24,19 +24,20 @@ reaching the goal.
 
 Every --checkpoint-every env steps, and every --rise-checkpoint-every in the HL's first stretch of
 learning (where its success climbs from near 0 past the mediocre level: the mediocre checkpoint
-lies there), it saves `checkpoint_STEPS.pt` (loads with `common.load_policy`), evaluates it on
-setting 1 and rewrites `collector.json` (every checkpoint with its success) and
+lies there), it saves `checkpoint_STEPS.pt` (loads with `checkpoints.load_policy`), evaluates it
+on setting 1 and rewrites `collector.json` (every checkpoint with its success) and
 `learning_curve.png`; `train_state.pt` (networks, optimisers, buffers, counters, RNG) lets
-`--resume` continue a stopped run (episodes in flight restart). The run ends with `checkpoint_final.pt`: the HL weights averaged
-over the last --hl-average-last checkpoints (stochastic weight averaging, against the two-tile
-loops that single checkpoints' Q noise makes), the last LL, evaluated on --final-eval-episodes
-per layout of setting 1.
+`--resume` continue a stopped run (episodes in flight restart). The run ends with
+`checkpoint_final.pt`: the HL weights averaged over the last --hl-average-last checkpoints
+(stochastic weight averaging, against the two-tile loops that single checkpoints' Q noise makes),
+the last LL, evaluated on --final-eval-episodes per layout of setting 1.
 
-The runs that chose each default, and what was tried and dropped: docs/collector.md.
+The runs that chose each default, and what was tried and dropped: docs/collector.md. What reads a
+run: `select_collectors.py` (-> collectors/), `benchmarks/collector_premise.py` (the premise
+figures of a checkpoint), `benchmarks/collector_failures.py`.
 
     python train_collector.py                                    # runs/collector-s0
-    python train_collector.py --eval-only --checkpoint runs/collector-s0/checkpoint_final.pt
-    python train_collector.py --select runs/collector-s0     # -> collectors/{optimal,mediocre}.pt
+    python train_collector.py --out runs/collector-s0 --resume   # continue a stopped run
 """
 
 from __future__ import annotations
@@ -46,17 +47,21 @@ import json
 import os
 import time
 from dataclasses import asdict, dataclass
-from typing import ClassVar, Literal
+from typing import ClassVar
 
 import numpy as np
 import torch
-import torch.nn as nn
 import torch.nn.functional as F
 from torch.optim.swa_utils import AveragedModel
 from tqdm import tqdm
 
-import collect_data
+import checkpoints
+import cli
 import common
+import evaluation
+import harness
+import networks
+import online_rl
 from env_pointmaze import PointMazeEnv
 
 ALGORITHM = "collector"
@@ -65,29 +70,27 @@ ALGORITHM = "collector"
 @dataclass
 class Args:
     RANGES: ClassVar[dict] = {
-        **{name: common.AT_LEAST_1 for name in (
+        **{name: cli.AT_LEAST_1 for name in (
             "total_steps", "checkpoint_every", "num_envs", "eval_episodes", "hl_average_last",
             "final_eval_episodes", "hl_channels",
             "hl_batch_size", "hl_buffer_size", "hl_update_every", "hl_n_step", "ll_hidden",
             "ll_batch_size", "ll_buffer_size")},
-        **{name: common.NON_NEGATIVE for name in (
+        **{name: cli.NON_NEGATIVE for name in (
             "seed", "rise_checkpoint_every", "hl_learning_starts", "her_k", "ll_learning_starts",
             "ll_updates", "ll_learning_ends", "ll_arrival_speed", "ll_progress_weight",
             "exploration_steps")},
-        **{name: common.POSITIVE for name in ("hl_learning_rate", "hl_learning_rate_end",
-                                              "ll_policy_lr", "ll_q_lr")},
-        **{name: common.UNIT for name in ("mediocre_success", "hl_gamma", "epsilon_start",
-                                          "epsilon_end", "ll_gamma")},
-        "hl_tau": common.UNIT_OPEN_LOW, "ll_tau": common.UNIT_OPEN_LOW,
-        "target_entropy": common.Range()}
+        **{name: cli.POSITIVE for name in ("hl_learning_rate", "ll_policy_lr", "ll_q_lr")},
+        **{name: cli.UNIT for name in ("hl_gamma", "epsilon_start", "epsilon_end", "ll_gamma")},
+        "hl_tau": cli.UNIT_OPEN_LOW, "ll_tau": cli.UNIT_OPEN_LOW,
+        "target_entropy": cli.Range()}
     total_steps: int = 1_200_000
     """environment steps of the whole run (all envs together)"""
     checkpoint_every: int = 50_000
     """save a checkpoint and evaluate it on setting 1 every this many env steps"""
     rise_checkpoint_every: int = 2_500
     """also checkpoint every this many env steps in the HL's first --checkpoint-every env steps
-    of learning, where its success climbs from near 0 past --mediocre-success: the mediocre
-    checkpoint (nearest --mediocre-success) lies there; 0 = none"""
+    of learning, where its success climbs from near 0 past the mediocre level: the mediocre
+    checkpoint (the one nearest 0.70, select_collectors.py) lies there; 0 = none"""
     seed: int = 0
     """seed of the networks, the exploration and the episodes"""
     out: str | None = None
@@ -105,30 +108,11 @@ class Args:
     checkpoints (stochastic weight averaging), the last LL; 1 = the last checkpoint as it is"""
     final_eval_episodes: int = 50
     """evaluation episodes per layout of setting 1 for checkpoint_final.pt (600 at 50)"""
-    eval_only: bool = False
-    """only evaluate --checkpoint on setting 1, with its own HL, the prior-following HL, the
-    velocity tie-break HL and the untrained VRNs of the learners (seeded by --seed)"""
-    checkpoint: str | None = None
-    """the checkpoint that --eval-only evaluates"""
-    select: str | None = None
-    """a run folder: copy its checkpoint_final.pt (optimal; its last checkpoint if it has none) and
-    the checkpoint whose setting-1 success is nearest --mediocre-success (mediocre) to
-    collectors/, with their success in the 3 settings"""
-    mediocre_success: float = 0.70
-    """the setting-1 success of the paper's mediocre collector (Sect. 5.2)"""
-    collectors_dir: str = "collectors"
-    """where --select writes optimal.pt, mediocre.pt and collectors.json"""
 
-    hl_channels: int = common.VRN_CHANNELS
+    hl_channels: int = networks.VRN_CHANNELS
     """hidden channels of the HL VRN's 3x3 convolutions"""
-    hl_mask_walls: bool = True
-    """the HL chooses (greedily and when exploring) only among the free neighbours: the VRN gives
-    wall tiles common.WALL_SCORE"""
     hl_learning_rate: float = 5e-4
     """Adam learning rate of the HL VRN"""
-    hl_learning_rate_end: float | None = None
-    """with this, the HL learning rate decays linearly from --hl-learning-rate at
-    --hl-learning-starts to this at --total-steps (None: constant)"""
     hl_batch_size: int = 64
     """HL transitions per DQN gradient step"""
     hl_buffer_size: int = 300_000
@@ -142,9 +126,6 @@ class Args:
     hl_learning_starts: int = 300_000
     """env steps before the HL learns and stops acting uniformly at random (the LL pre-trains on
     these random sub-goals)"""
-    hl_loss: Literal["mse", "huber"] = "mse"
-    """the TD loss of the HL: squared error (the Bellman regression) or Huber (DQN's clipped
-    gradient)"""
     hl_update_every: int = 1
     """lockstep steps of the envs per HL gradient step"""
     hl_n_step: int = 5
@@ -186,9 +167,6 @@ class Args:
     """SAC gradient steps per lockstep step of the envs"""
     ll_learning_ends: int = 300_000
     """env steps after which the LL stops learning and the HL trains over a fixed LL (0 = never)"""
-    ll_mean_when_fixed: bool = False
-    """once the LL stops learning, it acts by tanh(mean), as in evaluation and collection, so that
-    the HL learns the MDP it is deployed in (otherwise it keeps sampling)"""
     target_entropy: float = -2.0
     """SAC's entropy target (the action has 2 dimensions)"""
 
@@ -233,7 +211,7 @@ class GoalMaps:
 
 
 # ----------------------------------------------------------------------------------------------
-# HL: segment returns (Eq. 5), HER, the double DQN target
+# HL: segment returns (Eq. 5), HER, n-step windows
 # ----------------------------------------------------------------------------------------------
 
 
@@ -271,43 +249,8 @@ def n_step_windows(first: np.ndarray, goals: np.ndarray, end_tiles: np.ndarray,
     return last, total[last + 1] - total[first], done
 
 
-def double_dqn_target(q_next_online: torch.Tensor, q_next_target: torch.Tensor,
-                      rewards: torch.Tensor, discounts: torch.Tensor, dones: torch.Tensor):
-    """r^Z + (1 - d) gamma^Z Q_target(z', argmax_o Q_online(z', o)) (van Hasselt et al.)."""
-    best = q_next_online.argmax(dim=1, keepdim=True)
-    return rewards + (1.0 - dones) * discounts * q_next_target.gather(1, best)[:, 0]
-
-
-class Replay:
-    """A ring buffer of named numpy arrays."""
-
-    def __init__(self, capacity: int, **fields):
-        self.data = {k: np.zeros((capacity, *shape), dtype) for k, (shape, dtype) in fields.items()}
-        self.capacity, self.size, self.pos = capacity, 0, 0
-
-    def add(self, **batch) -> None:
-        n = len(next(iter(batch.values())))
-        rows = (self.pos + np.arange(n)) % self.capacity
-        for k, v in batch.items():
-            self.data[k][rows] = v
-        self.pos = (self.pos + n) % self.capacity
-        self.size = min(self.size + n, self.capacity)
-
-    def sample(self, rng: np.random.Generator, n: int) -> dict:
-        rows = rng.integers(self.size, size=n)
-        return {k: v[rows] for k, v in self.data.items()}
-
-    def state(self) -> dict:
-        return {"data": {k: v[:self.size] for k, v in self.data.items()}, "pos": self.pos}
-
-    def load(self, state: dict) -> None:
-        for k, v in state["data"].items():
-            self.data[k][:len(v)] = v
-        self.size, self.pos = len(next(iter(state["data"].values()))), state["pos"]
-
-
 # ----------------------------------------------------------------------------------------------
-# LL: SAC
+# LL: the sub-task's reward (SAC learns it: online_rl.SAC)
 # ----------------------------------------------------------------------------------------------
 
 
@@ -330,62 +273,6 @@ def ll_outcomes(states: np.ndarray, next_states: np.ndarray, segment_tiles: np.n
     return (hit * arrival + progress_weight * progress).astype(np.float32), left, hit
 
 
-class SoftQ(nn.Module):
-    def __init__(self, hidden: int):
-        super().__init__()
-        self.body = common.mlp(common.FEATURE_DIM + 2, 1, hidden)
-
-    def forward(self, features, actions):
-        return self.body(torch.cat([features, actions], dim=1))[:, 0]
-
-
-class SAC:
-    """SAC with twin critics and a tuned entropy weight (CleanRL's sac_continuous_action)."""
-
-    def __init__(self, args: Args, device: torch.device):
-        self.args = args
-        self.actor = common.SquashedGaussianMLP(hidden=args.ll_hidden).to(device)
-        self.q1, self.q2 = SoftQ(args.ll_hidden).to(device), SoftQ(args.ll_hidden).to(device)
-        self.q1_target, self.q2_target = copy.deepcopy(self.q1), copy.deepcopy(self.q2)
-        self.log_alpha = torch.zeros(1, requires_grad=True, device=device)
-        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=args.ll_policy_lr)
-        self.q_optimizer = torch.optim.Adam([*self.q1.parameters(), *self.q2.parameters()],
-                                            lr=args.ll_q_lr)
-        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=args.ll_q_lr)
-
-    def update(self, batch: dict) -> dict:
-        f, a, r, f_next, d = (batch[k] for k in ("features", "actions", "rewards",
-                                                  "next_features", "dones"))
-        alpha = self.log_alpha.exp().detach()
-        with torch.no_grad():
-            a_next, logp_next = self.actor.sample(f_next)
-            q_next = torch.min(self.q1_target(f_next, a_next), self.q2_target(f_next, a_next))
-            target = r + (1.0 - d) * self.args.ll_gamma * (q_next - alpha * logp_next)
-        q_loss = F.mse_loss(self.q1(f, a), target) + F.mse_loss(self.q2(f, a), target)
-        self.q_optimizer.zero_grad()
-        q_loss.backward()
-        self.q_optimizer.step()
-
-        actions, logp = self.actor.sample(f)
-        actor_loss = (alpha * logp - torch.min(self.q1(f, actions), self.q2(f, actions))).mean()
-        self.actor_optimizer.zero_grad()
-        actor_loss.backward()
-        self.actor_optimizer.step()
-        alpha_loss = -(self.log_alpha.exp() * (logp.detach() + self.args.target_entropy)).mean()
-        self.alpha_optimizer.zero_grad()
-        alpha_loss.backward()
-        self.alpha_optimizer.step()
-        common.polyak_update(self.q1_target, self.q1, self.args.ll_tau)
-        common.polyak_update(self.q2_target, self.q2, self.args.ll_tau)
-        return {"losses/ll_q": q_loss.item(), "losses/ll_actor": actor_loss.item(),
-                "losses/alpha": alpha.item()}
-
-    def modules(self) -> dict:
-        return {"actor": self.actor, "q1": self.q1, "q2": self.q2, "q1_target": self.q1_target,
-                "q2_target": self.q2_target, "actor_optimizer": self.actor_optimizer,
-                "q_optimizer": self.q_optimizer, "alpha_optimizer": self.alpha_optimizer}
-
-
 # ----------------------------------------------------------------------------------------------
 # Training
 # ----------------------------------------------------------------------------------------------
@@ -399,19 +286,20 @@ class Collector:
         self.rng = np.random.default_rng(args.seed)
         self.goal_maps = GoalMaps()
         self.pairs = common.start_goal_pairs(1)
-        self.hl = common.VRN(channels=args.hl_channels, residual=False,
-                             mask_walls=args.hl_mask_walls).to(device)
+        self.hl = networks.VRN(channels=args.hl_channels, residual=False,
+                               mask_walls=True).to(device)
         self.hl_target = copy.deepcopy(self.hl)
         self.hl_optimizer = torch.optim.Adam(self.hl.parameters(), lr=args.hl_learning_rate)
-        self.sac = SAC(args, device)
+        self.sac = online_rl.SAC(args.ll_hidden, args.ll_policy_lr, args.ll_q_lr, args.ll_gamma,
+                                 args.ll_tau, args.target_entropy, device)
         f = common.FEATURE_DIM
-        self.hl_replay = Replay(args.hl_buffer_size, start_states=((6,), np.float32),
-                                end_states=((6,), np.float32), maps=((), np.int64),
-                                options=((), np.int64), rewards=((), np.float32),
-                                discounts=((), np.float32), dones=((), np.float32))
-        self.ll_replay = Replay(args.ll_buffer_size, features=((f,), np.float32),
-                                actions=((2,), np.float32), rewards=((), np.float32),
-                                next_features=((f,), np.float32), dones=((), np.float32))
+        self.hl_replay = online_rl.Replay(
+            args.hl_buffer_size, start_states=((6,), np.float32), end_states=((6,), np.float32),
+            maps=((), np.int64), options=((), np.int64), rewards=((), np.float32),
+            discounts=((), np.float32), dones=((), np.float32))
+        self.ll_replay = online_rl.Replay(
+            args.ll_buffer_size, features=((f,), np.float32), actions=((2,), np.float32),
+            rewards=((), np.float32), next_features=((f,), np.float32), dones=((), np.float32))
         self.env_steps = self.hl_gradient_steps = self.ll_gradient_steps = 0
         self.episodes = self.successes = self.ll_ends = self.ll_hits = 0
         self.wall_time_before = self.wall_time = 0.0  # seconds trained before a --resume, in all
@@ -444,30 +332,20 @@ class Collector:
         self.segments[k] = []
         self.segment_steps[k] = common.H  # forces an HL decision at the episode start
 
-    def since_hl_start(self, start: float, end: float, span: int) -> float:
-        """Linear from `start` at --hl-learning-starts to `end` `span` env steps later, then
-        constant."""
-        progress = (self.env_steps - self.args.hl_learning_starts) / max(1, span)
-        return start + min(1.0, max(0.0, progress)) * (end - start)
-
     def epsilon(self) -> float:
+        """1 before --hl-learning-starts, then linear from --epsilon-start to --epsilon-end over
+        --exploration-steps env steps, then constant."""
         a = self.args
         if self.env_steps < a.hl_learning_starts:
             return 1.0
-        return self.since_hl_start(a.epsilon_start, a.epsilon_end, a.exploration_steps)
-
-    def hl_learning_rate(self) -> float:
-        a = self.args
-        if a.hl_learning_rate_end is None:
-            return a.hl_learning_rate
-        return self.since_hl_start(a.hl_learning_rate, a.hl_learning_rate_end,
-                                   a.total_steps - a.hl_learning_starts)
+        progress = (self.env_steps - a.hl_learning_starts) / max(1, a.exploration_steps)
+        return a.epsilon_start + min(1.0, max(0.0, progress)) * (a.epsilon_end - a.epsilon_start)
 
     def choose_options(self, rows: np.ndarray) -> np.ndarray:
         """Epsilon-greedy argmax of the VRN's Q at z^I (Alg. 1's segment starts); the random
-        choice is uniform over the free neighbours with --hl-mask-walls, else over all four."""
+        choice is uniform over the free neighbours (the masking VRN's argmax is always free)."""
         z = common.vrn_input(self.states[rows], self.goal_maps.maps, self.map_rows[rows])
-        allowed = ~common.readout(common.walls_of(z)) if self.args.hl_mask_walls else True
+        allowed = ~networks.readout(networks.walls_of(z))
         options = np.where(allowed, self.rng.random((len(rows), common.NUM_OPTIONS)), -1.0)
         options = options.argmax(axis=1)
         greedy = self.rng.random(len(rows)) >= self.epsilon()
@@ -517,9 +395,7 @@ class Collector:
         else:
             with torch.no_grad():
                 inputs = torch.as_tensor(features, device=self.device)
-                actions = (self.sac.actor.mean_action(inputs)
-                           if self.args.ll_mean_when_fixed and not self.ll_learning()
-                           else self.sac.actor.sample(inputs)[0])
+                actions = self.sac.actor.sample(inputs)[0]
             actions = actions.cpu().numpy()
         next_states = self.states.copy()
         terminated = np.zeros(len(self.envs), dtype=bool)
@@ -560,17 +436,16 @@ class Collector:
         z_next = torch.as_tensor(common.vrn_input(batch["end_states"], maps, batch["maps"]),
                                  device=self.device)
         b = self.tensors(batch)
-        for group in self.hl_optimizer.param_groups:
-            group["lr"] = self.hl_learning_rate()
         with torch.no_grad():
-            target = double_dqn_target(self.hl.scores(z_next), self.hl_target.scores(z_next),
-                                       b["rewards"], b["discounts"], b["dones"])
+            target = online_rl.double_dqn_target(self.hl.scores(z_next),
+                                                 self.hl_target.scores(z_next), b["rewards"],
+                                                 b["discounts"], b["dones"])
         q = self.hl.scores(z).gather(1, b["options"][:, None])[:, 0]
-        loss = (F.mse_loss if self.args.hl_loss == "mse" else F.smooth_l1_loss)(q, target)
+        loss = F.mse_loss(q, target)
         self.hl_optimizer.zero_grad()
         loss.backward()
         self.hl_optimizer.step()
-        common.polyak_update(self.hl_target, self.hl, self.args.hl_tau)
+        networks.polyak_update(self.hl_target, self.hl, self.args.hl_tau)
         self.hl_gradient_steps += 1
         return {"losses/hl_td": loss.item(), "losses/hl_q": q.mean().item()}
 
@@ -592,7 +467,7 @@ class Collector:
     # -- checkpoints ----------------------------------------------------------------------------
 
     def policy_entry(self) -> dict:
-        return common.hierarchical_entry(self.hl, self.sac.actor)
+        return checkpoints.hierarchical_entry(self.hl, self.sac.actor)
 
     def modules(self) -> dict:
         """Everything with a state_dict that train_state.pt keeps."""
@@ -621,31 +496,11 @@ class Collector:
         torch.set_rng_state(state["torch_rng"])
 
 
-def velocity_tie_break_hl(z_input: np.ndarray) -> np.ndarray:
-    """A state-aware reference HL: of the neighbours tied for the best prior value, the one least
-    aligned with the agent's velocity (z^I channels 3, 4), so that a tile staircase is flown as a
-    near-straight diagonal."""
-    neighbours = common.readout(z_input[:, 1])
-    alignment = z_input[:, 3:5, common.CENTRE, common.CENTRE] @ common.DIRECTIONS.T
-    tied = neighbours >= neighbours.max(axis=1, keepdims=True)
-    return np.where(tied, -alignment, -np.inf).argmax(axis=1)
-
-
-def evaluate_setting1(policy_entry: dict, episodes_per_layout: int, seed: int,
-                      hl: str = "own") -> dict:
-    """Success on setting 1 over the checkpoint's LL with its own HL ("own"), the prior-following
-    HL ("prior"), `velocity_tie_break_hl` ("tie-break"), or an untrained learner's VRN
-    ("untrained" of the default form, "untrained residual"); deterministic actions."""
-    if hl.startswith("untrained"):
-        torch.manual_seed(seed)
-        policy = common.hierarchical_policy(common.VRN(residual=hl.endswith("residual")),
-                                            common.build_network(policy_entry["ll"]))
-    else:
-        policy = common.policy_from_entry(policy_entry)
-    if hl in ("prior", "tie-break"):
-        choose = collect_data.PriorFollowingHL(0.0, seed) if hl == "prior" else velocity_tie_break_hl
-        policy = common.HierarchicalPolicy(choose, policy.low_level)
-    return common.evaluate(policy, common.evaluation_episodes(1, episodes_per_layout, seed), seed)
+def evaluate_setting1(policy_entry: dict, episodes_per_layout: int, seed: int) -> dict:
+    """Success on setting 1 of a checkpoint's policy (deterministic actions): the evaluation of
+    every checkpoint."""
+    episodes = evaluation.evaluation_episodes(1, episodes_per_layout, seed)
+    return evaluation.evaluate(checkpoints.policy_from_entry(policy_entry), episodes, seed)
 
 
 def plot_curve(path: str, history: list, final: dict | None = None) -> None:
@@ -675,10 +530,10 @@ def save_checkpoint(collector: Collector, out: str, history: list, timing: dict)
     train_state.pt; returns the new entry of collector.json."""
     args = collector.args
     path = os.path.join(out, f"checkpoint_{collector.env_steps:07d}.pt")
-    common.save_checkpoint(path, ALGORITHM, args, collector.policy_entry(),
-                           env_steps=collector.env_steps)
+    checkpoints.save_checkpoint(path, ALGORITHM, args, collector.policy_entry(),
+                                env_steps=collector.env_steps)
     result = evaluate_setting1(collector.policy_entry(), args.eval_episodes,
-                               common.eval_seed(args.seed))
+                               evaluation.eval_seed(args.seed))
     history.append({
         "env_steps": collector.env_steps, "checkpoint": os.path.basename(path),
         "success_setting_1": result["success_rate"], "mean_length": result["mean_length"],
@@ -709,9 +564,9 @@ def write_run_record(out: str, args: Args, history: list, final: dict | None = N
 def averaged_entry(entries: list) -> dict:
     """The last entry with its HL replaced by the average of all entries' HL weights
     (`torch.optim.swa_utils.AveragedModel`, the stochastic weight averaging of Izmailov et al.)."""
-    average = AveragedModel(common.build_network(entries[0]["hl"]))
+    average = AveragedModel(networks.build_network(entries[0]["hl"]))
     for entry in entries:  # the first update copies, the later ones average
-        average.update_parameters(common.build_network(entry["hl"]))
+        average.update_parameters(networks.build_network(entry["hl"]))
     hl = average.module
     return {**entries[-1], "hl": {**entries[-1]["hl"], "state_dict": hl.state_dict()}}
 
@@ -720,65 +575,17 @@ def save_final(out: str, args: Args, history: list) -> dict:
     """checkpoint_final.pt: the HL averaged over the last --hl-average-last checkpoints, with the
     last one's LL, evaluated on setting 1 over --final-eval-episodes per layout."""
     names = [point["checkpoint"] for point in history[-args.hl_average_last:]]
-    entry = averaged_entry([common.load_checkpoint_or_exit(os.path.join(out, name))["policy"]
+    entry = averaged_entry([checkpoints.load_checkpoint_or_exit(os.path.join(out, name))["policy"]
                             for name in names])
     path = os.path.join(out, "checkpoint_final.pt")
-    common.save_checkpoint(path, ALGORITHM, args, entry, env_steps=history[-1]["env_steps"],
-                           averaged=names)
-    result = evaluate_setting1(entry, args.final_eval_episodes, common.eval_seed(args.seed))
+    checkpoints.save_checkpoint(path, ALGORITHM, args, entry, env_steps=history[-1]["env_steps"],
+                                averaged=names)
+    result = evaluate_setting1(entry, args.final_eval_episodes, evaluation.eval_seed(args.seed))
     final = {"checkpoint": os.path.basename(path), "averaged": names,
              "env_steps": history[-1]["env_steps"], "episodes": 12 * args.final_eval_episodes,
              "success_setting_1": result["success_rate"], "mean_length": result["mean_length"]}
     write_run_record(out, args, history, final)
     return final
-
-
-def eval_only(args: Args) -> None:
-    if args.checkpoint is None:
-        common.exit_with_error("--eval-only needs --checkpoint PATH")
-    entry = common.load_checkpoint_or_exit(args.checkpoint)["policy"]
-    if entry["kind"] != "hierarchical":
-        common.exit_with_error(f"{args.checkpoint}: not a hierarchical checkpoint")
-    seed = common.eval_seed(args.seed)
-    names = {"own": "its own HL", "prior": "prior-following HL",
-             "tie-break": "velocity tie-break HL", "untrained": "untrained VRN",
-             "untrained residual": "untrained residual VRN"}
-    rates = {hl: evaluate_setting1(entry, args.eval_episodes, seed, hl) for hl in names}
-    print(f"setting 1, {12 * args.eval_episodes} episodes, same LL: " + "; ".join(
-        f"{name} {rates[hl]['success_rate']:.3f} (mean length {rates[hl]['mean_length']:.0f})"
-        for hl, name in names.items()))
-
-
-def select(args: Args) -> None:
-    """The collectors of collect_data.py: collectors/optimal.pt and collectors/mediocre.pt."""
-    import shutil
-    try:
-        with open(os.path.join(args.select, "collector.json")) as f:
-            record = json.load(f)
-        history = record["checkpoints"]
-    except (OSError, ValueError, KeyError) as error:
-        common.exit_with_error(f"--select {args.select}: no readable collector.json ({error})")
-    chosen = {"optimal": record.get("final", history[-1]),
-              "mediocre": min(history, key=lambda h: (abs(h["success_setting_1"]
-                                                          - args.mediocre_success),
-                                                      -h["env_steps"]))}
-    os.makedirs(args.collectors_dir, exist_ok=True)
-    summary = {}
-    for quality, point in chosen.items():
-        target = os.path.join(args.collectors_dir, f"{quality}.pt")
-        shutil.copyfile(os.path.join(args.select, point["checkpoint"]), target)
-        policy = common.load_policy(target)
-        rates = common.evaluate_settings(policy, args.eval_episodes, common.eval_seed(args.seed))
-        summary[quality] = {"source": point["checkpoint"], "env_steps": point["env_steps"],
-                            "sha256": collect_data.sha256(target),
-                            "success_during_training": point["success_setting_1"],
-                            "success": {f"setting_{k}": r["success_rate"]
-                                        for k, r in rates.items()},
-                            "episodes_per_setting": 12 * args.eval_episodes}
-        print(f"{target}: {point['checkpoint']}, success " + ", ".join(
-            f"setting {k}: {r['success_rate']:.3f}" for k, r in rates.items()))
-    with open(os.path.join(args.collectors_dir, "collectors.json"), "w") as f:
-        json.dump({"run": args.select, **summary}, f, indent=2)
 
 
 def next_checkpoint_step(env_steps: int, args: Args) -> int:
@@ -795,21 +602,17 @@ def next_checkpoint_step(env_steps: int, args: Args) -> int:
 
 
 def main(args: Args) -> None:
-    if args.eval_only:
-        return eval_only(args)
-    if args.select:
-        return select(args)
     out = args.out or os.path.join("runs", f"{ALGORITHM}-s{args.seed}")
     state_path = os.path.join(out, "train_state.pt")
     if os.path.exists(state_path) and not args.resume:
-        common.exit_with_error(f"{out} holds a run already: --resume continues it, or choose "
-                               "another --out")
+        cli.exit_with_error(f"{out} holds a run already: --resume continues it, or choose "
+                            "another --out")
     if args.resume and not os.path.exists(state_path):
-        common.exit_with_error(f"--resume: no {state_path}")
-    common.check_writable(out, "--out", folder=True)
+        cli.exit_with_error(f"--resume: no {state_path}")
+    cli.check_writable(out, "--out", folder=True)
     os.makedirs(out, exist_ok=True)
-    common.seed_everything(args.seed)
-    device = common.train_device(args)
+    harness.seed_everything(args.seed)
+    device = harness.train_device(args)
     collector = Collector(args, device)
     history: list = []
     if args.resume:
@@ -817,7 +620,7 @@ def main(args: Args) -> None:
         with open(os.path.join(out, "collector.json")) as f:
             history = json.load(f)["checkpoints"]
         print(f"resuming {out} at {collector.env_steps} env steps")
-    writer = common.tensorboard_writer(out)
+    writer = harness.tensorboard_writer(out)
     collector.start_episodes()
     start, steps_at_start = time.time(), collector.env_steps
     updates_at_start = collector.ll_gradient_steps + collector.hl_gradient_steps
@@ -857,4 +660,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(common.cli(Args))
+    main(cli.parse(Args))

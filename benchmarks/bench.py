@@ -14,7 +14,7 @@ Measures, in one process and on the same model:
       best round, so that load from other jobs on the machine skews them alike;
   (d) the time to collect with the optimal expert (`collect_data.collect`, 1 rollout per
       setting-1 pair: 300 episodes), also per 1k transitions;
-  (e) the time of one three-setting evaluation (`common.evaluate_settings`, 10 episodes per
+  (e) the time of one three-setting evaluation (`evaluation.evaluate_settings`, 10 episodes per
       layout: 360 episodes) of the committed optimal collector and of an untrained (failing)
       hierarchical policy;
   (f) the compute bound of every training loop (bc.py --arch mlp / vrn, td3_bc.py, hhim.py,
@@ -51,18 +51,23 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
+import checkpoints  # noqa: E402
+import cli  # noqa: E402
 import collect_data  # noqa: E402
 import common  # noqa: E402
+import dataset_io  # noqa: E402
 import env_pointmaze  # noqa: E402
+import evaluation  # noqa: E402
+import networks  # noqa: E402
 
 
 @dataclass
 class Args:
-    RANGES: ClassVar[dict] = {"seconds": common.POSITIVE, "rounds": common.AT_LEAST_1,
-                              "seconds_per_loop": common.POSITIVE,
-                              "collector_steps": common.AT_LEAST_1,
-                              "torch_threads": common.NON_NEGATIVE,
-                              "batch_size": common.AT_LEAST_1, "seed": common.NON_NEGATIVE}
+    RANGES: ClassVar[dict] = {"seconds": cli.POSITIVE, "rounds": cli.AT_LEAST_1,
+                              "seconds_per_loop": cli.POSITIVE,
+                              "collector_steps": cli.AT_LEAST_1,
+                              "torch_threads": cli.NON_NEGATIVE,
+                              "batch_size": cli.AT_LEAST_1, "seed": cli.NON_NEGATIVE}
     seconds: float = 0.4
     """wall time of each throughput measurement (a, b) in each round"""
     rounds: int = 8
@@ -183,13 +188,13 @@ def bench_evaluate(seed: int) -> dict:
     collector (an expert with the learners' kinds of network) and of an untrained hierarchical
     policy, which fails nearly always and so runs every episode to the time limit."""
     torch.manual_seed(seed)
-    policies = {"expert": common.load_policy(os.path.join(ROOT, "collectors", "optimal.pt")),
-                "failing": common.hierarchical_policy(common.VRN().eval(),
-                                                      common.GaussianMLP().eval())}
+    policies = {"expert": checkpoints.load_policy(os.path.join(ROOT, "collectors", "optimal.pt")),
+                "failing": evaluation.hierarchical_policy(networks.VRN().eval(),
+                                                          networks.GaussianMLP().eval())}
     result = {}
     for name, policy in policies.items():
         start = time.perf_counter()
-        outcome = common.evaluate_settings(policy, 10, seed)
+        outcome = evaluation.evaluate_settings(policy, 10, seed)
         seconds = time.perf_counter() - start
         steps = sum(sum(r["lengths"]) for r in outcome.values())
         result[f"evaluate_{name}"] = {
@@ -207,7 +212,7 @@ def bench_evaluate(seed: int) -> dict:
 def _training_data(args: Args) -> tuple[dict, str]:
     """The dataset whose batches feed the loops: --dataset, or a small scripted collection."""
     if os.path.isfile(args.dataset):
-        return common.load_dataset(args.dataset), os.path.basename(args.dataset)
+        return dataset_io.load_dataset(args.dataset), os.path.basename(args.dataset)
     print(f"    {args.dataset} not found: a scripted collection of 300 episodes stands in")
     data = collect_data.collect(collect_data.Args(rollouts_per_pair=1, seed=args.seed,
                                                   collector="scripted"))
@@ -216,7 +221,7 @@ def _training_data(args: Args) -> tuple[dict, str]:
 
 def _conv_shape(batch: int) -> tuple[int, int, int]:
     """The matmul of the VRN's widest 3x3 convolution as im2col: (B * 49, 9 C) @ (9 C, C)."""
-    c = common.VRN_CHANNELS
+    c = networks.VRN_CHANNELS
     return batch * common.CROP**2, 9 * c, c
 
 
@@ -241,7 +246,7 @@ def _loops(args: Args, data: dict) -> dict:
 
     def bc(arch):  # bc.py's loop
         def make():
-            net = common.GaussianMLP() if arch == "mlp" else common.BCVRN()
+            net = networks.GaussianMLP() if arch == "mlp" else networks.BCVRN()
             optimizer = torch.optim.Adam(net.parameters(), lr=3e-4)
 
             def step(rng):
@@ -272,7 +277,7 @@ def _loops(args: Args, data: dict) -> dict:
 
     def two_level(losses_of):  # hhim.py's and horible_stage1.py's loops
         def make():
-            hl, ll = common.VRN(), common.GaussianMLP()
+            hl, ll = networks.VRN(), networks.GaussianMLP()
             optimizers = [torch.optim.Adam(net.parameters(), lr=3e-4) for net in (hl, ll)]
 
             def step(rng):
@@ -289,7 +294,7 @@ def _loops(args: Args, data: dict) -> dict:
         bcq_args = script.Args()
 
         def make():
-            q, omega = common.VRN(), common.VRN()
+            q, omega = networks.VRN(), networks.VRN()
             target = copy.deepcopy(q).requires_grad_(False)
             optimizer = torch.optim.Adam(q.parameters(), lr=bcq_args.learning_rate)
             if script is hbcq:  # the imitation model learns beside Q
@@ -312,11 +317,11 @@ def _loops(args: Args, data: dict) -> dict:
                 optimizer.zero_grad()
                 loss.backward()
                 optimizer.step()
-                common.polyak_update(target, q, bcq_args.tau)
+                networks.polyak_update(target, q, bcq_args.tau)
             return step
         return make, _conv_shape(bcq_args.batch_size)
 
-    hidden = common.HIDDEN
+    hidden = networks.HIDDEN
     loops = {
         "bc": (bc("mlp"), (b, hidden, hidden)),
         "bc_vrn": (bc("vrn"), _conv_shape(b)),
@@ -453,7 +458,7 @@ def bench_collector(args: Args) -> dict:
 
 def main(args: Args) -> dict:
     if args.out:
-        common.check_writable(args.out, "--out")
+        cli.check_writable(args.out, "--out")
     if args.torch_threads > 0:
         torch.set_num_threads(args.torch_threads)
     figures: dict = {"python": platform.python_version(), "mujoco": mujoco.__version__,
@@ -542,4 +547,4 @@ def main(args: Args) -> dict:
 
 
 if __name__ == "__main__":
-    main(common.cli(Args))
+    main(cli.parse(Args))

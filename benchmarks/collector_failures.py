@@ -1,7 +1,7 @@
 """Where a collector checkpoint fails on setting 1, and what averaging its last checkpoints gives.
 
 It runs the checkpoint's setting-1 evaluation of `train_collector.py` (the same episodes and reset
-seeds as its `--eval-only` for each `--seeds` value) and sorts every failed episode into one kind:
+seeds as `benchmarks/collector_premise.py` for each `--seeds` value) and sorts every failed episode into one kind:
 
 - `loop`: the last 200 steps stay in at most 2 tiles (the HL sends the agent back and forth);
 - `late`: the nearest approach to the goal (Manhattan, in tiles) comes after step 450, so the
@@ -27,7 +27,10 @@ from typing import ClassVar
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import checkpoints  # noqa: E402
+import cli  # noqa: E402
 import common  # noqa: E402
+import evaluation  # noqa: E402
 from train_collector import averaged_entry  # noqa: E402
 
 LOOP_WINDOW, LOOP_TILES, LATE_STEP = 200, 2, 450
@@ -36,7 +39,7 @@ KINDS = ("loop", "late", "wander")
 
 @dataclass
 class Args:
-    RANGES: ClassVar[dict] = {"eval_episodes": common.AT_LEAST_1}
+    RANGES: ClassVar[dict] = {"eval_episodes": cli.AT_LEAST_1}
     checkpoints: tuple[str, ...]
     """one hierarchical checkpoint, or several whose HL weights are averaged (LL of the last)"""
     eval_episodes: int = 25
@@ -54,10 +57,10 @@ def failure_kind(tiles: np.ndarray, distance: np.ndarray) -> str:
     return "late" if distance.argmin() >= LATE_STEP else "wander"
 
 
-def failures(policy: common.Policy, per_layout: int, seed: int) -> dict:
+def failures(policy: evaluation.Policy, per_layout: int, seed: int) -> dict:
     """Success rate and failure counts of one setting-1 evaluation."""
-    episodes = common.evaluation_episodes(1, per_layout, seed)
-    result = common.rollout(policy, episodes, seed, record=True)
+    episodes = evaluation.evaluation_episodes(1, per_layout, seed)
+    result = evaluation.rollout(policy, episodes, seed, record=True)
     counts = dict.fromkeys(KINDS, 0) | {"next to goal": 0}
     for k in np.flatnonzero(~result.successes):
         tiles = common.tiles_of(result.transitions["observations"][k][:, :2])
@@ -70,11 +73,12 @@ def failures(policy: common.Policy, per_layout: int, seed: int) -> dict:
 
 
 def main(args: Args) -> None:
-    entries = [common.load_checkpoint_or_exit(path)["policy"] for path in args.checkpoints]
+    entries = [checkpoints.load_checkpoint_or_exit(path)["policy"] for path in args.checkpoints]
     if any(entry["kind"] != "hierarchical" for entry in entries):
-        common.exit_with_error("--checkpoints: every checkpoint must be hierarchical")
-    policy = common.policy_from_entry(averaged_entry(entries) if len(entries) > 1 else entries[0])
-    rows = {seed: failures(policy, args.eval_episodes, common.eval_seed(seed))
+        cli.exit_with_error("--checkpoints: every checkpoint must be hierarchical")
+    policy = checkpoints.policy_from_entry(averaged_entry(entries) if len(entries) > 1
+                                           else entries[0])
+    rows = {seed: failures(policy, args.eval_episodes, evaluation.eval_seed(seed))
             for seed in args.seeds}
     pooled = {key: sum(row[key] for row in rows.values()) for key in rows[args.seeds[0]]}
     rows["all"] = pooled | {"success_rate": float(np.mean([row["success_rate"]
@@ -89,4 +93,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(common.cli(Args))
+    main(cli.parse(Args))

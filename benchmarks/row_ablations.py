@@ -30,12 +30,15 @@ from typing import ClassVar, Literal
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import checkpoints  # noqa: E402
+import cli  # noqa: E402
 import common  # noqa: E402
+import evaluation  # noqa: E402
 
 
 @dataclass
 class Args:
-    RANGES: ClassVar[dict] = {"eval_episodes": common.AT_LEAST_1, "seed": common.NON_NEGATIVE}
+    RANGES: ClassVar[dict] = {"eval_episodes": cli.AT_LEAST_1, "seed": cli.NON_NEGATIVE}
     test: Literal["empty-maze", "map-only-hl"]
     """which ablation (see the module docstring)"""
     checkpoints: tuple[str, ...]
@@ -55,10 +58,10 @@ def empty_maze_episodes(episodes: list) -> list:
     return [(empty, start, goal) for _, start, goal in episodes]
 
 
-def map_only_hl(policy: common.Policy) -> common.Policy:
+def map_only_hl(policy: evaluation.Policy) -> evaluation.Policy:
     """The same hierarchical policy, its HL choosing from z^I with the broadcast channels zeroed."""
-    if not isinstance(policy, common.HierarchicalPolicy):
-        common.exit_with_error("map-only-hl needs a hierarchical checkpoint (hhim, stage 1/2, hbcq)")
+    if not isinstance(policy, evaluation.HierarchicalPolicy):
+        cli.exit_with_error("map-only-hl needs a hierarchical checkpoint (hhim, stage 1/2, hbcq)")
     choose_options = policy.choose_options
 
     def choose_from_map(z: np.ndarray) -> np.ndarray:
@@ -66,24 +69,24 @@ def map_only_hl(policy: common.Policy) -> common.Policy:
         z[:, 2:] = 0.0
         return choose_options(z)
 
-    return common.HierarchicalPolicy(choose_from_map, policy.low_level, policy.horizon)
+    return evaluation.HierarchicalPolicy(choose_from_map, policy.low_level, policy.horizon)
 
 
 def main(args: Args) -> None:
     if args.out:
-        common.check_writable(args.out, "--out")
-    episodes, reset_seed = common.setting_episodes(1, args.eval_episodes,
-                                                   common.eval_seed(args.seed))
+        cli.check_writable(args.out, "--out")
+    episodes, reset_seed = evaluation.setting_episodes(1, args.eval_episodes,
+                                                       evaluation.eval_seed(args.seed))
     figures = []
     for path in args.checkpoints:
-        checkpoint = common.load_checkpoint_or_exit(path)
-        policy = common.policy_from_entry(checkpoint["policy"])
+        checkpoint = checkpoints.load_checkpoint_or_exit(path)
+        policy = checkpoints.policy_from_entry(checkpoint["policy"])
         if args.test == "empty-maze":
             ablated, ablated_episodes = policy, empty_maze_episodes(episodes)
         else:
             ablated, ablated_episodes = map_only_hl(policy), episodes
-        as_in_table = common.evaluate(policy, episodes, reset_seed)["success_rate"]
-        without = common.evaluate(ablated, ablated_episodes, reset_seed)["success_rate"]
+        as_in_table = evaluation.evaluate(policy, episodes, reset_seed)["success_rate"]
+        without = evaluation.evaluate(ablated, ablated_episodes, reset_seed)["success_rate"]
         figures.append({"checkpoint": path, "algorithm": checkpoint["algorithm"],
                         "setting_1": as_in_table, args.test: without})
         print(f"{path} ({checkpoint['algorithm']}): setting 1 {as_in_table:.3f}, "
@@ -95,4 +98,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(common.cli(Args))
+    main(cli.parse(Args))

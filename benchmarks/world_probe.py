@@ -3,7 +3,7 @@
 It patches physics constants of `env_pointmaze` (`--set NAME=VALUE`) in this process, pre-trains
 the collector's LL as `train_collector.py` does (its random-HL phase, `--pretrain-steps` env
 steps), and evaluates the prior-following HL and the velocity tie-break HL over that LL on
-setting 1, as `train_collector.py --eval-only` does. A world change is a recalibration of
+setting 1, as `benchmarks/collector_premise.py` does. A world change is a recalibration of
 everything downstream (collectors, datasets, Table 1); this probe tells which change is worth it.
 
     python benchmarks/world_probe.py --out runs/probe-world                     # the world as is
@@ -19,8 +19,11 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-import common  # noqa: E402
+import checkpoints  # noqa: E402
+import cli  # noqa: E402
+import collector_premise  # noqa: E402
 import env_pointmaze  # noqa: E402
+import evaluation  # noqa: E402
 import train_collector  # noqa: E402
 
 PHYSICS = ("THRUST_GEAR", "REVERSE_THRUST", "ROTATION_GEAR", "DAMPING_XY", "DAMPING_THETA")
@@ -28,8 +31,8 @@ PHYSICS = ("THRUST_GEAR", "REVERSE_THRUST", "ROTATION_GEAR", "DAMPING_XY", "DAMP
 
 @dataclass
 class Args:
-    RANGES: ClassVar[dict] = {"pretrain_steps": common.AT_LEAST_1,
-                              "eval_episodes": common.AT_LEAST_1, "seed": common.NON_NEGATIVE}
+    RANGES: ClassVar[dict] = {"pretrain_steps": cli.AT_LEAST_1,
+                              "eval_episodes": cli.AT_LEAST_1, "seed": cli.NON_NEGATIVE}
     out: str
     """run folder of the LL pre-training (train_collector.py's --out)"""
     set: tuple[str, ...] = ()
@@ -51,11 +54,11 @@ def patch_world(assignments) -> dict:
     for assignment in assignments:
         name, _, value = assignment.partition("=")
         if name not in PHYSICS:
-            common.exit_with_error(f"--set {assignment}: NAME must be one of {', '.join(PHYSICS)}")
+            cli.exit_with_error(f"--set {assignment}: NAME must be one of {', '.join(PHYSICS)}")
         try:
             number = float(value)
         except ValueError:
-            common.exit_with_error(f"--set {assignment}: VALUE must be a number")
+            cli.exit_with_error(f"--set {assignment}: VALUE must be a number")
         old[name] = getattr(env_pointmaze, name)
         setattr(env_pointmaze, name, number)
     env_pointmaze._compiled_model.cache_clear()
@@ -69,10 +72,10 @@ def main(args: Args) -> dict:
         total_steps=steps, checkpoint_every=steps, hl_learning_starts=steps,
         ll_learning_ends=steps, seed=args.seed, out=args.out, eval_episodes=args.eval_episodes,
         hl_average_last=1, final_eval_episodes=1))
-    entry = common.load_checkpoint_or_exit(
+    entry = checkpoints.load_checkpoint_or_exit(
         os.path.join(args.out, f"checkpoint_{steps:07d}.pt"))["policy"]
-    rates = {hl: train_collector.evaluate_setting1(entry, args.eval_episodes,
-                                                   common.eval_seed(args.seed), hl)["success_rate"]
+    seed = evaluation.eval_seed(args.seed)
+    rates = {hl: collector_premise.evaluate_hl(entry, args.eval_episodes, seed, hl)["success_rate"]
              for hl in ("prior", "tie-break")}
     world = ", ".join(args.set) or "the world as it is"
     print(f"{world}: LL pre-trained {steps} env steps (seed {args.seed}); setting 1, "
@@ -82,4 +85,4 @@ def main(args: Args) -> dict:
 
 
 if __name__ == "__main__":
-    main(common.cli(Args))
+    main(cli.parse(Args))

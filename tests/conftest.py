@@ -30,9 +30,9 @@ def run_main(script: str, *argv) -> None:
     script's outputs, not its exit status or stderr)."""
     import importlib
 
-    import common
+    import cli
     module = importlib.import_module(script.removesuffix(".py"))
-    module.main(common.cli(module.Args, [str(arg) for arg in argv]))
+    module.main(cli.parse(module.Args, [str(arg) for arg in argv]))
 
 
 def main_exit(capsys, script: str, *argv) -> tuple[int, str]:
@@ -54,3 +54,9 @@ def tiny_dataset(tmp_path_factory):
 @pytest.fixture
 def rng():
     return np.random.default_rng(0)
+
+
+def pytest_collection_modifyitems(items):
+    """The end-to-end reproduce test first: it is the longest file, and with one worker per core
+    (pytest-xdist, a file per worker) the others then fill the second core beside it."""
+    items.sort(key=lambda item: item.nodeid.split("::")[0] != "tests/test_reproduce.py")

@@ -9,12 +9,14 @@ import pytest
 
 import collect_data
 import common
+import dataset_io
+import evaluation
 from conftest import run_main
 
 
 @pytest.fixture(scope="module")
 def optimal(tiny_dataset):
-    return common.load_dataset(tiny_dataset)
+    return dataset_io.load_dataset(tiny_dataset)
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +27,7 @@ def mediocre(tmp_path_factory):
         run_main("collect_data.py", "--quality", "mediocre", "--collector", "scripted",
                  "--rollouts-per-pair", "1", "--out", path, "--eval-episodes", "0")
     assert "success rate" in printed.getvalue()
-    return common.load_dataset(str(path))
+    return dataset_io.load_dataset(str(path))
 
 
 def _success_rate(data) -> float:
@@ -89,7 +91,7 @@ def test_optimal_expert_hl_follows_the_prior(optimal):
     assert np.array_equal(optimal["expert_options"][starts], _best_prior_option(optimal, starts))
 
 
-class _DecisionRecorder(common.HierarchicalPolicy):
+class _DecisionRecorder(evaluation.HierarchicalPolicy):
     """The expert, also recording which rows took a new HL decision at each step."""
 
     def __init__(self, policy):
@@ -104,9 +106,10 @@ class _DecisionRecorder(common.HierarchicalPolicy):
 
 @pytest.mark.parametrize("quality", ["optimal", "mediocre"])
 def test_expert_decides_exactly_at_algorithm_1_segment_starts(quality):
-    episodes = common.evaluation_episodes(1, 2, seed=3) + common.evaluation_episodes(3, 1, seed=3)
+    episodes = (evaluation.evaluation_episodes(1, 2, seed=3)
+                + evaluation.evaluation_episodes(3, 1, seed=3))
     policy = _DecisionRecorder(collect_data.expert(quality, 0))
-    result = common.rollout(policy, episodes, seed=77, record=True)
+    result = evaluation.rollout(policy, episodes, seed=77, record=True)
     decisions = np.stack(policy.decisions, axis=1)  # (E, steps)
     for k, length in enumerate(result.lengths):
         observations = result.transitions["observations"][k]
@@ -140,7 +143,7 @@ def _own_maze(with_wall: bool) -> np.ndarray:
 def test_expert_on_a_users_own_maze(with_wall):
     maze = _own_maze(with_wall)
     episodes = [(maze, (3, 3), (20, 18))] * 4 + [(maze, (20, 3), (3, 18))] * 2
-    result = common.evaluate(collect_data.expert("optimal", 0), episodes, seed=5)
+    result = evaluation.evaluate(collect_data.expert("optimal", 0), episodes, seed=5)
     # world v3: the prior-following expert may orbit the turn of an L-shaped path until the time
     # limit (4 of these 6 episodes succeed, without and with the wall)
     assert sum(result["successes"]) >= 2, result

@@ -1,22 +1,33 @@
 """train_collector.py: the HL return of a segment, HER and the n-step windows against hand-made
-episodes and a brute-force walk, the LL reward, the velocity tie-break HL, the double DQN target
-against a brute-force computation, SAC's squashed density, and a tiny run end to end (checkpoints
-that load, collect, evaluate and resume)."""
+episodes and a brute-force walk, the LL reward, the double DQN target against a brute-force
+computation (online_rl), SAC's squashed density, and a tiny run end to end (checkpoints that
+load, collect, evaluate and resume); what reads a run: select_collectors.py and the premise
+figures of benchmarks/collector_premise.py (its velocity tie-break HL on hand-made crops)."""
 
 import contextlib
 import io
 import json
 import os
 import re
+import sys
 
 import numpy as np
 import pytest
 import torch
 
+import checkpoints
+import cli
 import collect_data
 import common
+import dataset_io
+import evaluation
+import networks
+import online_rl
 import train_collector as tc
-from conftest import main_exit, run_main
+from conftest import ROOT, main_exit, run_main
+
+sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
+import collector_premise  # noqa: E402
 
 
 def test_segment_returns_match_the_sum_of_discounted_step_rewards():
@@ -107,7 +118,7 @@ def test_velocity_tie_break_hl_on_hand_made_crops():
             di, dj = common.DIRECTIONS[option]
             z[k, 1, c + di, c + dj] = -9.0
     z[0, 3], z[1, 4], z[2, 3] = 2.0, 2.0, 2.0  # xdot east; ydot north; xdot east
-    assert tc.velocity_tie_break_hl(z).tolist() == [0, 1, 2]
+    assert collector_premise.velocity_tie_break_hl(z).tolist() == [0, 1, 2]
 
 
 def test_double_dqn_target_matches_brute_force(rng):
@@ -117,7 +128,7 @@ def test_double_dqn_target_matches_brute_force(rng):
     rewards = torch.as_tensor(rng.uniform(-10, 0, size=b), dtype=torch.float32)
     discounts = torch.as_tensor(0.99 ** rng.integers(1, 11, size=b), dtype=torch.float32)
     dones = torch.as_tensor(rng.random(b) < 0.3, dtype=torch.float32)
-    got = tc.double_dqn_target(q_online, q_target, rewards, discounts, dones)
+    got = online_rl.double_dqn_target(q_online, q_target, rewards, discounts, dones)
     for k in range(b):
         best = max(range(4), key=lambda o: q_online[k, o].item())  # online network picks
         value = 0.0 if dones[k] else discounts[k].item() * q_target[k, best].item()  # target values
@@ -126,7 +137,7 @@ def test_double_dqn_target_matches_brute_force(rng):
 
 
 def test_squashed_gaussian_density_matches_torch_distributions():
-    net = common.SquashedGaussianMLP()
+    net = networks.SquashedGaussianMLP()
     features = torch.randn(64, common.FEATURE_DIM)
     torch.manual_seed(0)
     actions, log_prob = net.sample(features)
@@ -152,7 +163,7 @@ def test_untrained_default_vrn_does_not_follow_the_prior():
         z[k, 1, c, c] = -10.0
         z[k, 1, c + di, c + dj] = -9.0
     torch.manual_seed(0)
-    residual, plain = common.VRN(residual=True), common.VRN()
+    residual, plain = networks.VRN(residual=True), networks.VRN()
     assert not plain.residual and plain.mask_walls
     assert (residual.scores(z).argmax(1) == best).float().mean() > 0.95
     assert (plain.scores(z).argmax(1) == best).float().mean() < 0.6
@@ -166,22 +177,22 @@ def test_masking_vrn_never_scores_a_wall_neighbour():
     z[:, 0] = (torch.rand(300, common.CROP, common.CROP) < 0.5).float()
     c = common.CROP // 2
     z[:, 0, c, c + 1] = 0.0  # the east neighbour is always free
-    plain = common.VRN(residual=False, mask_walls=False)
-    masked = common.build_network(common.VRN(residual=False, mask_walls=True).entry())
+    plain = networks.VRN(residual=False, mask_walls=False)
+    masked = networks.build_network(networks.VRN(residual=False, mask_walls=True).entry())
     masked.load_state_dict(plain.state_dict())
-    walls = common.readout(z[:, 0]) > 0.5
+    walls = networks.readout(z[:, 0]) > 0.5
     with torch.no_grad():
         got, unmasked = masked.scores(z), plain.scores(z)
     assert masked.mask_walls and walls.any()
-    assert (got[walls] == common.WALL_SCORE).all()
+    assert (got[walls] == networks.WALL_SCORE).all()
     assert torch.equal(got[~walls], unmasked[~walls])
     assert not walls.gather(1, got.argmax(1, keepdim=True)).any()
 
 
 def test_collector_explores_only_free_neighbours():
-    """While the HL acts at random (epsilon 1), every option of --hl-mask-walls points to a free
-    tile, and all four directions occur where they are free."""
-    collector = tc.Collector(common.cli(tc.Args, ["--num-envs", "16"]), torch.device("cpu"))
+    """While the HL acts at random (epsilon 1), every option points to a free tile, and all four
+    directions occur where they are free."""
+    collector = tc.Collector(cli.parse(tc.Args, ["--num-envs", "16"]), torch.device("cpu"))
     collector.start_episodes()
     rows = np.arange(16)
     tiles = common.tiles_of(collector.states[:, :2])
@@ -195,50 +206,22 @@ def test_collector_explores_only_free_neighbours():
     assert np.array_equal(chosen, free)
 
 
-def test_hl_learning_rate_decays_linearly_from_the_hl_start_to_the_end():
-    argv = ["--total-steps", "1200", "--hl-learning-starts", "200", "--hl-learning-rate", "1e-3"]
-    constant = tc.Collector(common.cli(tc.Args, argv + ["--num-envs", "1"]), torch.device("cpu"))
-    decaying = tc.Collector(common.cli(tc.Args, argv + ["--num-envs", "1",
-                                                        "--hl-learning-rate-end", "1e-4"]),
-                            torch.device("cpu"))
-    for steps, expected in ((0, 1e-3), (200, 1e-3), (700, 5.5e-4), (1200, 1e-4), (5000, 1e-4)):
-        constant.env_steps = decaying.env_steps = steps
-        assert constant.hl_learning_rate() == 1e-3
-        assert decaying.hl_learning_rate() == pytest.approx(expected)
-
-
-def test_ll_acts_by_its_mean_once_fixed_with_ll_mean_when_fixed():
-    """--ll-mean-when-fixed: SAC's samples while the LL learns, tanh(mean) once it is fixed."""
-    argv = ["--num-envs", "4", "--ll-learning-starts", "0", "--ll-learning-ends", "100",
-            "--ll-mean-when-fixed"]
-    collector = tc.Collector(common.cli(tc.Args, argv), torch.device("cpu"))
-    collector.start_episodes()
-    for steps, by_mean in ((40, False), (200, True)):
-        collector.env_steps = steps
-        collector.step()
-        stored = {k: v[collector.ll_replay.size - 4:collector.ll_replay.size]
-                  for k, v in collector.ll_replay.data.items()}
-        with torch.no_grad():
-            mean = collector.sac.actor.mean_action(torch.as_tensor(stored["features"])).numpy()
-        assert np.allclose(stored["actions"], mean, atol=1e-6) == by_mean
-
-
 def test_averaged_entry_means_the_hl_weights_and_keeps_the_last_ll():
     torch.manual_seed(0)
-    hls = [common.VRN(), common.VRN()]
-    lls = [common.SquashedGaussianMLP(), common.SquashedGaussianMLP()]
-    entries = [common.hierarchical_entry(hl, ll) for hl, ll in zip(hls, lls)]
+    hls = [networks.VRN(), networks.VRN()]
+    lls = [networks.SquashedGaussianMLP(), networks.SquashedGaussianMLP()]
+    entries = [checkpoints.hierarchical_entry(hl, ll) for hl, ll in zip(hls, lls)]
     averaged = tc.averaged_entry(entries)
     for name, weight in averaged["hl"]["state_dict"].items():
         expected = (hls[0].state_dict()[name] + hls[1].state_dict()[name]) / 2
         assert torch.allclose(weight, expected)
     assert averaged["ll"] is entries[1]["ll"]
-    common.policy_from_entry(averaged)  # it builds into a policy
+    checkpoints.policy_from_entry(averaged)  # it builds into a policy
 
 
 def test_checkpoints_come_every_rise_step_in_the_hls_first_stretch_then_regularly():
-    args = common.cli(tc.Args, ["--checkpoint-every", "50", "--hl-learning-starts", "100",
-                                "--rise-checkpoint-every", "10"])
+    args = cli.parse(tc.Args, ["--checkpoint-every", "50", "--hl-learning-starts", "100",
+                               "--rise-checkpoint-every", "10"])
     steps, schedule = 0, []
     while steps < 250:
         steps = tc.next_checkpoint_step(steps, args)
@@ -266,6 +249,44 @@ def tiny_run(tmp_path_factory):
     return out, printed.getvalue()
 
 
+# The tiny run's figures with the code before the split of common.py and the removal of the
+# options that were not adopted (issue 26): (sum, sum of absolute values) of the HL and LL weights
+# (float64), setting-1 success of each checkpoint and of the final one. Recorded with torch
+# 2.13.0+cpu and mujoco 4.1.0 (one torch thread, as the tests run); other versions skip the test.
+TINY_FIGURES_VERSIONS = {"torch": "2.13.0+cpu", "mujoco": "4.1.0"}
+TINY_FIGURES = {
+    "checkpoint_0001200.pt": {"hl": [42.89881441636476, 711.8416185364629],
+                              "ll": [-9.760418076989481, 1031.1257496906683]},
+    "checkpoint_final.pt": {"hl": [35.72803107825666, 694.5611408773825],
+                            "ll": [-9.760418076989481, 1031.1257496906683]},
+    "success": [0.0, 0.0, 0.0],
+    "ll_subgoal_hits": [0.2608695652173913, 0.5],
+}
+
+
+def test_tiny_run_gives_the_figures_of_the_code_before_the_split(tiny_run):
+    """The same seed gives the same numbers as before the refactor: the weight sums to a relative
+    1e-6 (float rounding of another machine), the success rates to one episode of 12."""
+    import mujoco
+    versions = {"torch": torch.__version__, "mujoco": mujoco.__version__}
+    if versions != TINY_FIGURES_VERSIONS:
+        pytest.skip(f"recorded under {TINY_FIGURES_VERSIONS}, this is {versions}")
+    out, _ = tiny_run
+    for name in ("checkpoint_0001200.pt", "checkpoint_final.pt"):
+        policy = checkpoints.load_checkpoint(str(out / name))["policy"]
+        for level in ("hl", "ll"):
+            flat = torch.cat([v.flatten().double() for v in policy[level]["state_dict"].values()])
+            got = [float(flat.sum()), float(flat.abs().sum())]
+            assert got == pytest.approx(TINY_FIGURES[name][level], rel=1e-6), (name, level)
+    with open(out / "collector.json") as f:
+        record = json.load(f)
+    success = [h["success_setting_1"] for h in record["checkpoints"]]
+    assert success + [record["final"]["success_setting_1"]] == \
+        pytest.approx(TINY_FIGURES["success"], abs=1 / 12 + 1e-9)
+    assert [h["ll_subgoal_hits"] for h in record["checkpoints"]] == \
+        pytest.approx(TINY_FIGURES["ll_subgoal_hits"], rel=1e-6)
+
+
 def test_tiny_run_writes_checkpoints_that_load_and_collect(tiny_run, tmp_path):
     out, printed = tiny_run
     assert "env steps/s" in printed
@@ -276,14 +297,14 @@ def test_tiny_run_writes_checkpoints_that_load_and_collect(tiny_run, tmp_path):
     assert [h["env_steps"] for h in history] == [600, 1200]
     assert all(0.0 <= h["success_setting_1"] <= 1.0 for h in history)
     assert os.path.getsize(out / "learning_curve.png") > 0
-    checkpoint = common.load_checkpoint(str(out / history[-1]["checkpoint"]))
+    checkpoint = checkpoints.load_checkpoint(str(out / history[-1]["checkpoint"]))
     assert checkpoint["algorithm"] == "collector" and checkpoint["env_steps"] == 1200
-    policy = common.load_policy(str(out / history[-1]["checkpoint"]))
-    assert isinstance(policy, common.HierarchicalPolicy)
+    policy = checkpoints.load_policy(str(out / history[-1]["checkpoint"]))
+    assert isinstance(policy, evaluation.HierarchicalPolicy)
     final = record["final"]
     assert final["averaged"] == [h["checkpoint"] for h in history] and final["episodes"] == 12
-    averaged = common.load_checkpoint(str(out / "checkpoint_final.pt"))["policy"]
-    ends = [common.load_checkpoint(str(out / h["checkpoint"]))["policy"] for h in history]
+    averaged = checkpoints.load_checkpoint(str(out / "checkpoint_final.pt"))["policy"]
+    ends = [checkpoints.load_checkpoint(str(out / h["checkpoint"]))["policy"] for h in history]
     for name, weight in averaged["hl"]["state_dict"].items():
         assert torch.allclose(weight, (ends[0]["hl"]["state_dict"][name]
                                        + ends[1]["hl"]["state_dict"][name]) / 2)
@@ -293,7 +314,7 @@ def test_tiny_run_writes_checkpoints_that_load_and_collect(tiny_run, tmp_path):
     run_main("collect_data.py", "--collector", out / history[-1]["checkpoint"],
              "--rollouts-per-pair", "1", "--out", data_path, "--eval-episodes", "0",
              "--pairs-per-layout", "1")
-    data = common.load_dataset(str(data_path))
+    data = dataset_io.load_dataset(str(data_path))
     meta = data["meta"]
     assert meta["collector_sha256"] and 0 <= meta["label_agreement"] <= 1
     assert 0 <= meta["differs_from_prior"] <= 1 and 0 <= meta["success_rate"] <= 1
@@ -305,25 +326,25 @@ def test_select_copies_the_final_and_the_nearest_to_mediocre(tiny_run, tmp_path)
     out, _ = tiny_run
     with open(out / "collector.json") as f:
         history = json.load(f)["checkpoints"]
-    run_main("train_collector.py", "--select", out, "--collectors-dir", tmp_path,
+    run_main("select_collectors.py", "--run", out, "--collectors-dir", tmp_path,
              "--eval-episodes", "1", "--mediocre-success", history[0]["success_setting_1"])
     with open(tmp_path / "collectors.json") as f:
         summary = json.load(f)
-    assert summary["optimal"]["source"] == "checkpoint_final.pt"
+    assert summary["run"] == str(out) and summary["optimal"]["source"] == "checkpoint_final.pt"
     first, last = history
     tie = first["success_setting_1"] == last["success_setting_1"]
     assert summary["mediocre"]["source"] == (last if tie else first)["checkpoint"]  # ties: later
     assert set(summary["optimal"]["success"]) == {"setting_1", "setting_2", "setting_3"}
     for quality in ("optimal", "mediocre"):
-        assert isinstance(common.load_policy(str(tmp_path / f"{quality}.pt")),
-                          common.HierarchicalPolicy)
+        assert isinstance(checkpoints.load_policy(str(tmp_path / f"{quality}.pt")),
+                          evaluation.HierarchicalPolicy)
 
 
-def test_eval_only_prints_the_hl_figures(tiny_run, capsys):
+def test_collector_premise_prints_the_hl_figures(tiny_run, capsys):
     out, _ = tiny_run
     capsys.readouterr()
-    run_main("train_collector.py", "--eval-only", "--checkpoint", out / "checkpoint_0001200.pt",
-             "--eval-episodes", "1")
+    collector_premise.main(cli.parse(collector_premise.Args, [
+        "--checkpoint", str(out / "checkpoint_0001200.pt"), "--eval-episodes", "1"]))
     names = ["its own HL", "prior-following HL", "velocity tie-break HL", "untrained VRN",
              "untrained residual VRN"]
     figures = re.findall(rf"({'|'.join(names)}) ([0-9.]+)", capsys.readouterr().out)
@@ -350,18 +371,18 @@ def test_tiny_run_resumes_and_refuses_to_overwrite(tiny_run, tmp_path, capsys):
 
 def test_committed_collectors_load_and_match_their_record():
     """collectors/: the two checkpoints that collect_data.py uses by default, with the sha256 and
-    the source run recorded by --select."""
+    the source run recorded by select_collectors.py."""
     root = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "collectors")
     with open(os.path.join(root, "collectors.json")) as f:
         record = json.load(f)
     for quality in ("optimal", "mediocre"):
         path = os.path.join(root, f"{quality}.pt")
         assert collect_data.collector_path(collect_data.Args(quality=quality)) == path
-        assert collect_data.sha256(path) == record[quality]["sha256"]
-        checkpoint = common.load_checkpoint(path)
+        assert checkpoints.sha256(path) == record[quality]["sha256"]
+        checkpoint = checkpoints.load_checkpoint(path)
         assert checkpoint["algorithm"] == "collector"
         assert checkpoint["env_steps"] == record[quality]["env_steps"]
         hl_spec = checkpoint["policy"]["hl"]["spec"]
         assert hl_spec["type"] == "VRN" and not hl_spec["residual"] and hl_spec["mask_walls"]
-        assert isinstance(common.load_policy(path), common.HierarchicalPolicy)
+        assert isinstance(checkpoints.load_policy(path), evaluation.HierarchicalPolicy)
     assert record["mediocre"]["env_steps"] < record["optimal"]["env_steps"]

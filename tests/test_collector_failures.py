@@ -7,7 +7,8 @@ import sys
 import numpy as np
 import torch
 
-import common
+import checkpoints
+import networks
 from conftest import ROOT
 
 sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
@@ -37,8 +38,8 @@ def test_main_counts_every_failure_once(tmp_path, capsys):
     torch.manual_seed(0)
     path = str(tmp_path / "checkpoint.pt")
     args = collector_failures.Args(checkpoints=(path,), eval_episodes=1, seeds=(0,))
-    common.save_checkpoint(path, "collector", args, common.hierarchical_entry(
-        common.VRN(), common.SquashedGaussianMLP()))
+    checkpoints.save_checkpoint(path, "collector", args, checkpoints.hierarchical_entry(
+        networks.VRN(), networks.SquashedGaussianMLP()))
     collector_failures.main(args)
     line = capsys.readouterr().out.splitlines()[1]
     success = float(line.split("success ")[1].split()[0])

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import common
+import dataset_io
 import env_pointmaze
 from conftest import run_script
 
@@ -38,7 +39,7 @@ def _two_episodes() -> dict:
         "layouts": common.layouts()[[0, 4]],
         "layout_ids": np.array([0, 4], dtype=np.int64),
         "expert_options": np.array([0, 1, 1, 3, 2, 2, 0], dtype=np.int64),
-        "meta": common.dataset_meta(quality="optimal", seed=0, dt=0.1),
+        "meta": dataset_io.dataset_meta(quality="optimal", seed=0, dt=0.1),
     }
 
 
@@ -55,20 +56,20 @@ def _assert_same(loaded: dict, original: dict) -> None:
 def test_round_trip_in_memory(tmp_path):
     data = _two_episodes()
     path = str(tmp_path / "small.npz")
-    common.save_dataset(path, data)
+    dataset_io.save_dataset(path, data)
     assert os.listdir(tmp_path) == ["small.npz"]  # no temporary file left behind
-    loaded = common.load_dataset(path)
+    loaded = dataset_io.load_dataset(path)
     _assert_same(loaded, data)
     assert loaded["meta"]["quality"] == "optimal" and loaded["meta"]["H"] == common.H
     assert loaded["meta"]["T"] == common.T_MAX and "numpy" in loaded["meta"]["versions"]
 
 
 def test_round_trip_of_a_collected_dataset(tiny_dataset, tmp_path):
-    data = common.load_dataset(tiny_dataset)
+    data = dataset_io.load_dataset(tiny_dataset)
     raw = dict(data, meta=json.dumps(data["meta"]))
     path = str(tmp_path / "copy.npz")
-    common.save_dataset(path, raw)
-    _assert_same(common.load_dataset(path), raw)
+    dataset_io.save_dataset(path, raw)
+    _assert_same(dataset_io.load_dataset(path), raw)
 
 
 def _replace(data, key, value):
@@ -142,7 +143,7 @@ BAD_CASES = _bad_cases()
 
 def _load_error(path) -> str:
     with pytest.raises(ValueError) as error:
-        common.load_dataset(str(path))
+        dataset_io.load_dataset(str(path))
     message = str(error.value)
     assert str(path) in message, message
     assert "\n" not in message
@@ -152,7 +153,7 @@ def _load_error(path) -> str:
 def test_the_valid_base_case_loads(tmp_path):
     path = tmp_path / "ok.npz"
     np.savez_compressed(path, **_two_episodes())
-    common.load_dataset(str(path))
+    dataset_io.load_dataset(str(path))
 
 
 def test_a_dataset_without_physics_was_made_in_world_v2(tmp_path, monkeypatch):
@@ -162,7 +163,7 @@ def test_a_dataset_without_physics_was_made_in_world_v2(tmp_path, monkeypatch):
                                                                         "physics"))))
     assert re.search(r"other physics: REVERSE_THRUST 0\.15 \(now 0\.08\)", _load_error(path))
     monkeypatch.setattr(env_pointmaze, "REVERSE_THRUST", 0.15)
-    assert common.load_dataset(str(path))["meta"].get("physics") is None
+    assert dataset_io.load_dataset(str(path))["meta"].get("physics") is None
 
 
 @pytest.mark.parametrize("case", list(BAD_CASES))
@@ -235,24 +236,24 @@ def _failing_savez(exception):
 
 @pytest.mark.parametrize("exception", [OSError("disk full"), KeyboardInterrupt()])
 def test_save_dataset_is_atomic_without_target(tmp_path, monkeypatch, exception):
-    monkeypatch.setattr(common.np, "savez_compressed", _failing_savez(exception))
+    monkeypatch.setattr(dataset_io.np, "savez_compressed", _failing_savez(exception))
     with pytest.raises(type(exception)):
-        common.save_dataset(str(tmp_path / "data.npz"), _two_episodes())
+        dataset_io.save_dataset(str(tmp_path / "data.npz"), _two_episodes())
     assert os.listdir(tmp_path) == []
 
 
 @pytest.mark.parametrize("exception", [OSError("disk full"), KeyboardInterrupt()])
 def test_save_dataset_is_atomic_over_an_existing_target(tmp_path, monkeypatch, exception):
     path = tmp_path / "data.npz"
-    common.save_dataset(str(path), _two_episodes())
+    dataset_io.save_dataset(str(path), _two_episodes())
     before = path.read_bytes()
-    monkeypatch.setattr(common.np, "savez_compressed", _failing_savez(exception))
+    monkeypatch.setattr(dataset_io.np, "savez_compressed", _failing_savez(exception))
     changed = _set(_two_episodes(), "actions", (0, 0), 0.5)
     with pytest.raises(type(exception)):
-        common.save_dataset(str(path), changed)
+        dataset_io.save_dataset(str(path), changed)
     assert os.listdir(tmp_path) == ["data.npz"]
     assert path.read_bytes() == before
-    _assert_same(common.load_dataset(str(path)), _two_episodes())
+    _assert_same(dataset_io.load_dataset(str(path)), _two_episodes())
 
 
 def _episode_goal(data, episode, goal):
@@ -290,7 +291,7 @@ COLLECTED_CASES = {
 
 @pytest.fixture(scope="module")
 def collected(tiny_dataset):
-    data = common.load_dataset(tiny_dataset)
+    data = dataset_io.load_dataset(tiny_dataset)
     return dict(data, meta=json.dumps(data["meta"]))
 
 
@@ -305,7 +306,7 @@ def test_bad_variant_of_a_collected_dataset_is_refused(collected, tmp_path, case
 
 def test_collected_dataset_has_the_exact_dtypes(tiny_dataset):
     """What collect_data.py writes passes the float32 rule, and goals are free tiles."""
-    data = common.load_dataset(tiny_dataset)
+    data = dataset_io.load_dataset(tiny_dataset)
     for key in ("observations", "actions", "next_observations", "rewards"):
         assert data[key].dtype == np.float32, key
     goals = data["goals"]

@@ -8,7 +8,12 @@ import numpy as np
 import pytest
 import torch
 
+import checkpoints
 import common
+import dataset_io
+import evaluation
+import harness
+import networks
 from conftest import run_main, run_script
 
 TINY = ["--iterations", "30", "--eval-every", "15", "--eval-episodes", "1", "--batch-size", "32"]
@@ -19,8 +24,8 @@ def test_gaussian_log_prob_matches_torch_distributions():
     mean, log_std = torch.randn(50, 2, generator=generator), torch.randn(50, 2, generator=generator)
     actions = torch.rand(50, 2, generator=generator) * 2 - 1
     expected = torch.distributions.Normal(mean, log_std.exp()).log_prob(actions).sum(-1)
-    assert torch.allclose(common.gaussian_log_prob(mean, log_std, actions), expected, atol=1e-5)
-    net = common.GaussianMLP()
+    assert torch.allclose(networks.gaussian_log_prob(mean, log_std, actions), expected, atol=1e-5)
+    net = networks.GaussianMLP()
     features = torch.randn(7, common.FEATURE_DIM)
     m, s = net(features)
     expected = torch.distributions.Normal(m, s.exp()).log_prob(actions[:7]).sum(-1)
@@ -31,7 +36,7 @@ def test_gaussian_log_prob_matches_torch_distributions():
 def test_vrn_readout_picks_the_neighbour_of_each_direction(direction):
     """A hand-made prior crop whose best neighbour lies in `direction`; with a zero correction
     the refined map is the prior and the argmax of the 4 scores is that direction."""
-    vrn = common.VRN(residual=True)
+    vrn = networks.VRN(residual=True)
     torch.nn.init.zeros_(vrn.correction.weight)
     torch.nn.init.zeros_(vrn.correction.bias)
     z = torch.randn(1, 6, common.CROP, common.CROP)
@@ -49,7 +54,7 @@ def test_vrn_readout_picks_the_neighbour_of_each_direction(direction):
 def test_vrn_sees_the_prior_relative_to_the_agent_but_keeps_its_values():
     """The residual form: the trunk sees the prior relative to the centre (a goal farther away
     reads alike), the refined map keeps the prior's values."""
-    vrn = common.VRN(residual=True, mask_walls=False)
+    vrn = networks.VRN(residual=True, mask_walls=False)
     z = torch.randn(3, 6, common.CROP, common.CROP)
     shifted = z.clone()
     shifted[:, 1] -= 17.0
@@ -62,7 +67,7 @@ def test_vrn_sees_the_prior_relative_to_the_agent_but_keeps_its_values():
 def test_readout_cells_follow_the_tile_convention():
     """North = +j, East = +i, on a map indexed [i, j] like the layouts."""
     value_map = torch.arange(49.0).reshape(1, 7, 7)
-    assert common.readout(value_map).tolist() == [[3 * 7 + 4, 4 * 7 + 3, 3 * 7 + 2, 2 * 7 + 3]]
+    assert networks.readout(value_map).tolist() == [[3 * 7 + 4, 4 * 7 + 3, 3 * 7 + 2, 2 * 7 + 3]]
 
 
 def test_vrn_input_matches_the_prior_around_the_agent():
@@ -94,9 +99,9 @@ def _check_run(out, algorithm):
     for key in ("best", "last"):
         assert set(results[key]) == {"setting_1", "setting_2", "setting_3"}
         assert all(0.0 <= v <= 1.0 for v in results[key].values())
-    policy = common.load_policy(os.path.join(out, "checkpoint.pt"))
-    episodes = common.evaluation_episodes(3, 1, seed=0)[:2]
-    outcome = common.evaluate(policy, episodes, seed=0)
+    policy = checkpoints.load_policy(os.path.join(out, "checkpoint.pt"))
+    episodes = evaluation.evaluation_episodes(3, 1, seed=0)[:2]
+    outcome = evaluation.evaluate(policy, episodes, seed=0)
     assert len(outcome["successes"]) == 2 and outcome["mean_length"] > 0
     return policy
 
@@ -112,7 +117,7 @@ def test_script_trains_saves_and_reloads(tiny_dataset, tmp_path, script, extra, 
     run_main(script, "--dataset", tiny_dataset, *extra, *TINY, "--out", out)
     policy = _check_run(out, algorithm)
     if algorithm == "td3_bc":  # normalisation statistics travel in the checkpoint
-        data = common.load_dataset(tiny_dataset)
+        data = dataset_io.load_dataset(tiny_dataset)
         features = common.ll_features(data["observations"], data["goals"],
                                       common.dataset_maps(data), data["episode_ids"])
         assert np.allclose(policy.net.feature_mean.numpy(), features.mean(axis=0), atol=1e-4)
@@ -127,8 +132,8 @@ def test_script_trains_saves_and_reloads(tiny_dataset, tmp_path, script, extra, 
 def test_wrong_or_corrupted_checkpoint_is_a_one_line_error(tmp_path):
     out = str(tmp_path / "bc")
     os.makedirs(out)
-    common.save_checkpoint(f"{out}/checkpoint.pt", "bc", common.TrainArgs(),
-                           common.flat_entry(common.GaussianMLP()))
+    checkpoints.save_checkpoint(f"{out}/checkpoint.pt", "bc", harness.TrainArgs(),
+                                checkpoints.flat_entry(networks.GaussianMLP()))
     corrupted = tmp_path / "corrupted.pt"
     corrupted.write_bytes(open(f"{out}/checkpoint.pt", "rb").read()[:1000])
     for script, path, message in [("td3_bc.py", f"{out}/checkpoint.pt", "a 'bc' checkpoint"),
@@ -140,18 +145,18 @@ def test_wrong_or_corrupted_checkpoint_is_a_one_line_error(tmp_path):
         assert "Traceback" not in result.stderr
     with pytest.raises(ValueError, match="not a horible-vrn"):
         torch.save({"weights": 1}, tmp_path / "other.pt")
-        common.load_checkpoint(str(tmp_path / "other.pt"))
+        checkpoints.load_checkpoint(str(tmp_path / "other.pt"))
     # a checkpoint made under other physics is refused, and one that records none (world v2) too
     checkpoint = torch.load(f"{out}/checkpoint.pt", weights_only=True)
     assert checkpoint["physics"] == common.physics()
     torch.save({**checkpoint, "physics": {**common.physics(), "DAMPING_XY": 1.5}},
                tmp_path / "world.pt")
     with pytest.raises(ValueError, match=re.escape("other physics: DAMPING_XY 1.5 (now 0.3)")):
-        common.load_checkpoint(str(tmp_path / "world.pt"))
+        checkpoints.load_checkpoint(str(tmp_path / "world.pt"))
     torch.save({k: v for k, v in checkpoint.items() if k != "physics"}, tmp_path / "v2.pt")
     with pytest.raises(ValueError,
                        match=re.escape("other physics: REVERSE_THRUST 0.15 (now 0.08)")):
-        common.load_checkpoint(str(tmp_path / "v2.pt"))
+        checkpoints.load_checkpoint(str(tmp_path / "v2.pt"))
 
 
 def test_refined_vrn_sees_how_far_the_goal_is():
@@ -159,7 +164,7 @@ def test_refined_vrn_sees_how_far_the_goal_is():
     by a constant only differs in that distance channel, so its refined values (Q on the scale of
     discounted returns) can depend on the distance while its features ignore the offset alone."""
     torch.manual_seed(0)
-    vrn = common.VRN(mask_walls=False)
+    vrn = networks.VRN(mask_walls=False)
     z = torch.randn(3, 6, common.CROP, common.CROP)
     shifted = z.clone()
     shifted[:, 1] -= 17.0

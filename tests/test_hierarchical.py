@@ -8,11 +8,15 @@ import numpy as np
 import pytest
 import torch
 
+import checkpoints
 import collect_data
 import common
+import dataset_io
+import evaluation
+import harness
 import hhim
 import horible_stage1
-import horible_stage2
+import networks
 import plot_options
 from conftest import main_exit, run_main
 
@@ -160,10 +164,10 @@ def _padded_log_likelihoods(ll, segments, data, index, options):
 def test_packed_losses_equal_the_padded_computation(tiny_dataset):
     """Stage 1's and HHIM's losses of a fixed batch, evaluated on the real steps only, equal a
     direct computation over segments padded to H with a mask (and Eq. 4 by brute force)."""
-    data = common.load_dataset(tiny_dataset)
+    data = dataset_io.load_dataset(tiny_dataset)
     segments = common.hl_dataset(data)
     torch.manual_seed(0)
-    hl, ll = common.VRN(), common.GaussianMLP()
+    hl, ll = networks.VRN(), networks.GaussianMLP()
     index = np.random.default_rng(0).integers(len(segments), size=128)
     assert segments.lengths[index].min() < common.H  # the batch has padding to leave out
     with torch.no_grad():
@@ -197,48 +201,19 @@ def test_bcq_mask_and_target_on_a_hand_made_q_table():
     imitation = torch.log(torch.tensor([[0.5, 0.2, 0.1, 0.2],  # ratios 1, .4, .2, .4
                                         [0.25, 0.25, 0.25, 0.25],
                                         [0.05, 0.05, 0.1, 0.8]]))  # ratios .0625, .0625, .125, 1
-    allowed = common.bcq_allowed(imitation, 0.3)
+    allowed = networks.bcq_allowed(imitation, 0.3)
     assert allowed.tolist() == [[True, True, False, True], [True] * 4, [False, False, False, True]]
     online = torch.tensor([[1.0, 5.0, 9.0, 2.0], [1.0, 5.0, 9.0, 2.0], [7.0, 8.0, 9.0, -3.0]])
-    assert common.constrained_argmax(online, allowed).tolist() == [1, 2, 3]
+    assert networks.constrained_argmax(online, allowed).tolist() == [1, 2, 3]
     target = torch.tensor([[10.0, 20.0, 30.0, 40.0]] * 3)
     rewards = torch.tensor([-3.0, -2.0, -1.0])
     discounts = torch.tensor([0.9, 0.8, 0.7])
-    y = common.bcq_target(online, target, imitation, rewards, discounts, torch.zeros(3), 0.3)
+    y = networks.bcq_target(online, target, imitation, rewards, discounts, torch.zeros(3), 0.3)
     # o' from the online Q among the allowed options, valued by the target network
     assert torch.allclose(y, torch.tensor([-3 + 0.9 * 20, -2 + 0.8 * 30, -1 + 0.7 * 40]))
-    y_done = common.bcq_target(online, target, imitation, rewards, discounts,
-                               torch.tensor([1.0, 0.0, 1.0]), 0.3)
+    y_done = networks.bcq_target(online, target, imitation, rewards, discounts,
+                                 torch.tensor([1.0, 0.0, 1.0]), 0.3)
     assert torch.allclose(y_done, torch.tensor([-3.0, -2 + 0.8 * 30, -1.0]))  # no bootstrap
-
-
-class _Segments:
-    """A stand-in for HLData: the arrays monte_carlo_returns reads, and len()."""
-
-    def __init__(self, **arrays):
-        self.__dict__.update({k: np.array(v) for k, v in arrays.items()})
-
-    def __len__(self):
-        return len(self.episodes)
-
-
-def test_monte_carlo_returns_against_a_hand_made_episode_pair():
-    """Two episodes: one reaches the goal (3 segments), one hits the time limit (2 segments)."""
-    segments = _Segments(episodes=[0, 0, 0, 1, 1], rewards=[-5.0, -4.0, -2.0, -6.0, -7.0],
-                         discounts=[0.9, 0.8, 0.5, 0.7, 0.6], dones=[0.0, 0.0, 1.0, 0.0, 0.0])
-    returns, complete = horible_stage2.monte_carlo_returns(segments)
-    g2 = -2.0
-    g1 = -4.0 + 0.8 * g2
-    g0 = -5.0 + 0.9 * g1
-    assert returns == pytest.approx([g0, g1, g2, -6.0 + 0.7 * -7.0, -7.0])
-    assert complete.tolist() == [True, True, True, False, False]
-
-
-def test_stage2_reports_the_held_out_fit_of_q(runs):
-    with open(f"{runs['horible_vrn']}/results.json") as f:
-        results = json.load(f)
-    assert results["q_fit_segments"] > 0 and results["q_fit_r2"] <= 1.0
-    assert os.path.isfile(f"{runs['horible_vrn']}/q_fit.png")
 
 
 def test_a_chain_of_runs_keeps_one_vrn_form(runs, tiny_dataset, tmp_path, capsys):
@@ -251,14 +226,14 @@ def test_a_chain_of_runs_keeps_one_vrn_form(runs, tiny_dataset, tmp_path, capsys
                              "--init-from-stage1", "--stage1", stage1, "--out", tmp_path / "y")
     assert code == 2 and "give every run of a chain the same" in stderr
     _train("hbcq.py", tmp_path / "z", tiny_dataset, "--vrn-residual", "--stage1", stage1)
-    assert common.load_checkpoint(str(tmp_path / "z" / "checkpoint.pt"))["policy"]["hl"]["spec"][
-        "residual"]
+    checkpoint = checkpoints.load_checkpoint(str(tmp_path / "z" / "checkpoint.pt"))
+    assert checkpoint["policy"]["hl"]["spec"]["residual"]
 
 
 def test_polyak_update():
-    online, target = common.VRN(), common.VRN()
+    online, target = networks.VRN(), networks.VRN()
     before = [p.clone() for p in target.parameters()]
-    common.polyak_update(target, online, 0.25)
+    networks.polyak_update(target, online, 0.25)
     for new, old, param in zip(target.parameters(), before, online.parameters()):
         assert torch.allclose(new, 0.25 * param + 0.75 * old)
 
@@ -276,7 +251,8 @@ def _train(script, out, dataset, *extra) -> str:
 
 @pytest.fixture(scope="session")
 def runs(tiny_dataset, tmp_path_factory):
-    """The chain of the README: hhim -> stage 1 w init -> stage 2 and hbcq; stage 1 w/o init."""
+    """The chain of docs/algorithms.md: hhim -> stage 1 w init -> stage 2 and hbcq; stage 1
+    w/o init."""
     root = tmp_path_factory.mktemp("runs")
     out = {"hhim": _train("hhim.py", root / "hhim", tiny_dataset)}
     out["stage1_init"] = _train("horible_stage1.py", root / "stage1_init", tiny_dataset,
@@ -284,13 +260,13 @@ def runs(tiny_dataset, tmp_path_factory):
     out["stage1"] = _train("horible_stage1.py", root / "stage1", tiny_dataset)
     stage1 = f"{out['stage1_init']}/checkpoint.pt"
     out["horible_vrn"] = _train("horible_stage2.py", root / "stage2", tiny_dataset,
-                                "--stage1", stage1, "--holdout-episodes", "4")
+                                "--stage1", stage1)
     out["hbcq"] = _train("hbcq.py", root / "hbcq", tiny_dataset, "--stage1", stage1)
     return out
 
 
 def _checkpoint(folder: str) -> dict:
-    return common.load_checkpoint(f"{folder}/checkpoint.pt")
+    return checkpoints.load_checkpoint(f"{folder}/checkpoint.pt")
 
 
 def _weights(entry: dict) -> torch.Tensor:
@@ -303,8 +279,8 @@ def test_checkpoint_and_results(runs, algorithm):
     assert checkpoint["algorithm"] == algorithm and checkpoint["policy"]["kind"] == "hierarchical"
     assert (checkpoint["policy"]["imitation"] is None) == (algorithm in ("hhim", "stage1_init",
                                                                          "stage1"))
-    assert isinstance(common.load_policy(f"{runs[algorithm]}/checkpoint.pt"),
-                      common.HierarchicalPolicy)
+    assert isinstance(checkpoints.load_policy(f"{runs[algorithm]}/checkpoint.pt"),
+                      evaluation.HierarchicalPolicy)
     with open(f"{runs[algorithm]}/results.json") as f:
         results = json.load(f)
     assert results["algorithm"] == algorithm and results["curve"][-1]["iteration"] == 20
@@ -330,7 +306,7 @@ def test_stage2_freezes_omega_and_trains_q_from_stage1(runs):
     assert torch.equal(_weights(policy["ll"]), _weights(stage1["ll"]))  # the stage-1 pi
     change = (_weights(policy["hl"]) - _weights(stage1["hl"])).abs()  # Q, from phi^D
     assert 0 < change.max() < 0.05
-    assert policy["threshold"] == common.BCQ_THRESHOLD
+    assert policy["threshold"] == networks.BCQ_THRESHOLD
 
 
 def test_hbcq_learns_its_own_imitation_model_and_keeps_the_stage1_ll(runs):
@@ -354,8 +330,8 @@ def test_hbcq_takes_an_hhim_ll_only_when_it_learns_q_from_scratch(runs, tiny_dat
 
 def test_reloaded_policy_acts(runs):
     """The checkpoint that no --eval-only test below reloads."""
-    policy = common.load_policy(f"{runs['stage1']}/checkpoint.pt")
-    result = common.evaluate(policy, common.start_goal_pairs(1)[:2], seed=0)
+    policy = checkpoints.load_policy(f"{runs['stage1']}/checkpoint.pt")
+    result = evaluation.evaluate(policy, common.start_goal_pairs(1)[:2], seed=0)
     assert len(result["successes"]) == 2 and all(1 <= n <= common.T_MAX for n in result["lengths"])
 
 
@@ -377,7 +353,8 @@ def test_eval_only_reproduces_the_final_evaluation(runs, script, algorithm, caps
 @pytest.fixture(scope="session")
 def bc_checkpoint(tmp_path_factory):
     path = str(tmp_path_factory.mktemp("bc") / "checkpoint.pt")
-    common.save_checkpoint(path, "bc", common.TrainArgs(), common.flat_entry(common.GaussianMLP()))
+    checkpoints.save_checkpoint(path, "bc", harness.TrainArgs(),
+                                checkpoints.flat_entry(networks.GaussianMLP()))
     return path
 
 

@@ -8,25 +8,31 @@ import sys
 import pytest
 
 import bc
+import cli
 import collect_data
-import common
+import dataset_io
 import export_minari
+import harness
 import hbcq
 import hhim
 import horible_stage1
 import horible_stage2
 import plot_options
 import reproduce
+import select_collectors
 import td3_bc
 import train_collector
 from conftest import ROOT, run_script
 
 sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
 import bench  # noqa: E402
+import collector_premise  # noqa: E402
+import q_fit  # noqa: E402
 import row_ablations  # noqa: E402
 
 MODULES = [bc, td3_bc, hhim, horible_stage1, horible_stage2, hbcq, collect_data, plot_options,
-           reproduce, export_minari, bench, train_collector, row_ablations]
+           reproduce, export_minari, bench, train_collector, select_collectors, row_ablations,
+           collector_premise, q_fit]
 
 
 def _refused(call, capsys) -> str:
@@ -74,6 +80,9 @@ BAD_NUMBERS = [
     (reproduce, ["--workers", "0"], "--workers 0: must be >= 1"),
     (train_collector, ["--total-steps", "0"], "--total-steps 0: must be >= 1"),
     (train_collector, ["--hl-gamma", "1.5"], "--hl-gamma 1.5: must be in [0, 1]"),
+    (select_collectors, ["--run", "x", "--mediocre-success", "1.5"],
+     "--mediocre-success 1.5: must be in [0, 1]"),
+    (q_fit, ["--holdout-episodes", "0"], "--holdout-episodes 0: must be >= 1"),
     (bench, ["--seconds", "0"], "--seconds 0.0: must be > 0"),
     (bench, ["--torch-threads", "-1"], "--torch-threads -1: must be >= 0"),
 ]
@@ -82,15 +91,15 @@ BAD_NUMBERS = [
 @pytest.mark.parametrize("module, argv, message", BAD_NUMBERS,
                          ids=[f"{m.__name__} {' '.join(a)}" for m, a, _ in BAD_NUMBERS])
 def test_out_of_range_number_is_refused(module, argv, message, capsys):
-    assert _refused(lambda: common.cli(module.Args, argv), capsys) == message
+    assert _refused(lambda: cli.parse(module.Args, argv), capsys) == message
 
 
 def test_the_bounds_themselves_are_accepted():
-    args = common.cli(td3_bc.Args, ["--tau", "1", "--gamma", "0", "--alpha", "0", "--seed", "0",
-                                    "--iterations", "1", "--policy-noise", "0"])
+    args = cli.parse(td3_bc.Args, ["--tau", "1", "--gamma", "0", "--alpha", "0", "--seed", "0",
+                                   "--iterations", "1", "--policy-noise", "0"])
     assert (args.tau, args.gamma, args.alpha, args.iterations) == (1.0, 0.0, 0.0, 1)
-    assert common.cli(collect_data.Args, ["--pairs-per-layout", "25"]).pairs_per_layout == 25
-    assert common.cli(reproduce.Args, []).seeds is None  # unset: the preset's
+    assert cli.parse(collect_data.Args, ["--pairs-per-layout", "25"]).pairs_per_layout == 25
+    assert cli.parse(reproduce.Args, []).seeds is None  # unset: the preset's
 
 
 def test_the_cli_ends_without_a_traceback_and_writes_nothing(tmp_path):
@@ -137,7 +146,7 @@ def test_unwritable_outputs_are_refused_before_any_work(a_file, tmp_path, capsys
 
 def test_an_unwritable_minari_store_is_refused(a_file, monkeypatch, capsys):
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(a_file / "store"))
-    assert _refused(lambda: common.check_minari_name("horible/x-v0", "--minari"), capsys) == (
+    assert _refused(lambda: dataset_io.check_minari_name("horible/x-v0", "--minari"), capsys) == (
         f"--minari horible/x-v0: the Minari store {a_file / 'store'}: {a_file} is not a directory")
 
 
@@ -148,12 +157,12 @@ def test_a_finished_run_is_not_replaced(tmp_path, capsys, finished):
     out.mkdir()
     for name in finished:
         (out / name).write_text("the first run")
-    args = common.TrainArgs(out=str(out))
-    assert _refused(lambda: common.Run("bc", args), capsys) == (
+    args = harness.TrainArgs(out=str(out))
+    assert _refused(lambda: harness.Run("bc", args), capsys) == (
         f"{out} holds a finished run ({', '.join(finished)}): pass --overwrite to replace it, "
         "or another --out")
     assert all((out / name).read_text() == "the first run" for name in finished)
-    common.Run("bc", dataclasses.replace(args, overwrite=True))  # allowed with --overwrite
+    harness.Run("bc", dataclasses.replace(args, overwrite=True))  # allowed with --overwrite
 
 
 def test_the_cli_refuses_a_finished_run_before_loading_the_dataset(tmp_path):
@@ -169,12 +178,12 @@ def test_the_cli_refuses_a_finished_run_before_loading_the_dataset(tmp_path):
 
 def test_default_run_folder_and_a_folder_without_a_finished_run(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    run = common.Run("bc_vrn", common.TrainArgs(dataset="minari:horible/optimal-v0", seed=3))
+    run = harness.Run("bc_vrn", harness.TrainArgs(dataset="minari:horible/optimal-v0", seed=3))
     assert run.out == os.path.join("runs", "bc_vrn-optimal-v0-s3")
     assert not os.path.exists("runs")  # made at the first log, not before
     (tmp_path / "log_only").mkdir()
     (tmp_path / "log_only" / "bc-optimal-s0.log").write_text("a failed attempt's log")
-    common.Run("bc", common.TrainArgs(out=str(tmp_path / "log_only")))  # nothing finished there
+    harness.Run("bc", harness.TrainArgs(out=str(tmp_path / "log_only")))  # nothing finished there
 
 
 def test_table_only_with_nothing_to_tabulate(tmp_path, capsys):

@@ -13,6 +13,7 @@ import pytest
 from minari.data_collector import EpisodeBuffer
 
 import common
+import dataset_io
 from conftest import main_exit, run_main
 
 NAME = "horible/tiny-v0"
@@ -33,8 +34,8 @@ def store(tiny_dataset, tmp_path_factory):
 
 
 def test_round_trip_is_lossless(store, tiny_dataset):
-    original = common.load_dataset(tiny_dataset)
-    loaded = common.load_dataset(f"minari:{NAME}")
+    original = dataset_io.load_dataset(tiny_dataset)
+    loaded = dataset_io.load_dataset(f"minari:{NAME}")
     assert set(loaded) == set(original)
     for key, value in original.items():
         if key == "meta":
@@ -46,7 +47,7 @@ def test_round_trip_is_lossless(store, tiny_dataset):
 
 
 def test_environment_and_each_episodes_layout_are_recoverable(store, tiny_dataset):
-    data = common.load_dataset(tiny_dataset)
+    data = dataset_io.load_dataset(tiny_dataset)
     dataset = minari.load_dataset(NAME)
     assert dataset.total_episodes == len(data["layout_ids"])
     assert dataset.total_steps == len(data["actions"])
@@ -79,19 +80,19 @@ def test_training_script_reads_a_minari_dataset(store, tmp_path, monkeypatch):
 
 
 def test_a_tampered_minari_dataset_goes_through_the_same_validation(store, tiny_dataset):
-    common.save_minari("horible/tampered-v0", common.load_dataset(tiny_dataset))
+    dataset_io.save_minari("horible/tampered-v0", dataset_io.load_dataset(tiny_dataset))
     minari.load_dataset("horible/tampered-v0").storage.update_episode_metadata(
         [{"layout_id": 30}], [2])
     with pytest.raises(ValueError, match=r"^minari:horible/tampered-v0: layout_ids must lie in "
                                          r"0\.\.23 \(the built-in layouts\), found 30$"):
-        common.load_dataset("minari:horible/tampered-v0")
+        dataset_io.load_dataset("minari:horible/tampered-v0")
 
 
 @pytest.mark.filterwarnings("ignore::UserWarning")  # minari asks the foreign one for an author
 def test_missing_and_foreign_datasets_are_refused(store):
     with pytest.raises(ValueError, match=r"^minari:horible/absent-v0: no dataset "
                                          r"'horible/absent-v0' in the Minari store"):
-        common.load_dataset("minari:horible/absent-v0")
+        dataset_io.load_dataset("minari:horible/absent-v0")
     box = gymnasium.spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
     minari.create_dataset_from_buffers(
         "other/foreign-v0", [EpisodeBuffer(observations=np.zeros((2, 1), np.float32),
@@ -99,7 +100,7 @@ def test_missing_and_foreign_datasets_are_refused(store):
                                            terminations=[True], truncations=[False])],
         observation_space=box, action_space=box)
     with pytest.raises(ValueError, match=r"^minari:other/foreign-v0: not a HORIBLe-VRN dataset"):
-        common.load_dataset("minari:other/foreign-v0")
+        dataset_io.load_dataset("minari:other/foreign-v0")
 
 
 @pytest.mark.parametrize("name, message", [
@@ -109,7 +110,7 @@ def test_missing_and_foreign_datasets_are_refused(store):
 ])
 def test_a_name_that_cannot_be_written_is_refused(store, capsys, name, message):
     with pytest.raises(SystemExit) as exit_info:
-        common.check_minari_name(name, "--name")
+        dataset_io.check_minari_name(name, "--name")
     assert exit_info.value.code == 2
     error = capsys.readouterr().err
     assert error.startswith(f"error: {message}") and error.count("\n") == 1, error
@@ -131,7 +132,7 @@ def test_collect_data_writes_into_minari(tmp_path):
         run_main("collect_data.py", "--collector", "scripted", "--rollouts-per-pair", "1",
                  "--pairs-per-layout", "1", "--eval-episodes", "0", "--out", tmp_path / "x.npz",
                  "--minari", "horible/fresh-v0")
-        loaded = common.load_dataset("minari:horible/fresh-v0")
-    original = common.load_dataset(str(tmp_path / "x.npz"))
-    for key in common.DATASET_SCHEMA:
+        loaded = dataset_io.load_dataset("minari:horible/fresh-v0")
+    original = dataset_io.load_dataset(str(tmp_path / "x.npz"))
+    for key in dataset_io.DATASET_SCHEMA:
         assert np.array_equal(loaded[key], original[key]), key

@@ -5,7 +5,11 @@ import pytest
 import torch
 from PIL import Image, ImageSequence
 
+import checkpoints
 import common
+import evaluation
+import harness
+import networks
 import render_rollout
 from conftest import main_exit, run_main
 
@@ -14,36 +18,37 @@ EPISODE = 1  # of setting 3 with --eval-episodes 1: 12 episodes
 
 
 @pytest.fixture(scope="module")
-def checkpoints(tmp_path_factory):
+def untrained(tmp_path_factory):
     """A hierarchical (hhim) and a flat (bc) checkpoint with untrained networks."""
     folder = tmp_path_factory.mktemp("render")
     torch.manual_seed(0)
     paths = {"hhim": str(folder / "hhim.pt"), "bc": str(folder / "bc.pt")}
-    common.save_checkpoint(paths["hhim"], "hhim", common.TrainArgs(),
-                           common.hierarchical_entry(common.VRN(), common.GaussianMLP()))
-    common.save_checkpoint(paths["bc"], "bc", common.TrainArgs(),
-                           common.flat_entry(common.GaussianMLP()))
+    checkpoints.save_checkpoint(
+        paths["hhim"], "hhim", harness.TrainArgs(),
+        checkpoints.hierarchical_entry(networks.VRN(), networks.GaussianMLP()))
+    checkpoints.save_checkpoint(paths["bc"], "bc", harness.TrainArgs(),
+                                checkpoints.flat_entry(networks.GaussianMLP()))
     return paths
 
 
-def test_gif_of_the_evaluation_episode(checkpoints, tmp_path, capsys):
+def test_gif_of_the_evaluation_episode(untrained, tmp_path, capsys):
     out = tmp_path / "rollout.gif"
-    run_main("render_rollout.py", "--checkpoint", checkpoints["hhim"], "--checkpoint",
-             checkpoints["bc"], "--eval-episodes", "1", "--episode", EPISODE, "--every", EVERY,
+    run_main("render_rollout.py", "--checkpoint", untrained["hhim"], "--checkpoint",
+             untrained["bc"], "--eval-episodes", "1", "--episode", EPISODE, "--every", EVERY,
              "--tile-pixels", PX, "--out", out)
     printed = capsys.readouterr().out
 
-    # the episode is the evaluation's: the batched rollout that common.evaluate runs
-    episodes, reset_seed = common.setting_episodes(3, 1, common.eval_seed(0))
+    # the episode is the evaluation's: the batched rollout that evaluation.evaluate runs
+    episodes, reset_seed = evaluation.setting_episodes(3, 1, evaluation.eval_seed(0))
     lengths, runs = {}, {}
-    for name, path in checkpoints.items():
-        evaluation = common.rollout(common.load_policy(path), episodes, reset_seed, record=True)
-        runs[name] = run = render_rollout.play(common.load_policy(path), episodes, reset_seed,
+    for name, path in untrained.items():
+        result = evaluation.rollout(checkpoints.load_policy(path), episodes, reset_seed, record=True)
+        runs[name] = run = render_rollout.play(checkpoints.load_policy(path), episodes, reset_seed,
                                                EPISODE)
-        lengths[name] = int(evaluation.lengths[EPISODE])
+        lengths[name] = int(result.lengths[EPISODE])
         assert run["length"] == lengths[name]
-        assert run["success"] == evaluation.successes[EPISODE]
-        assert np.array_equal(run["states"][:-1], evaluation.transitions["observations"][EPISODE])
+        assert run["success"] == result.successes[EPISODE]
+        assert np.array_equal(run["states"][:-1], result.transitions["observations"][EPISODE])
         assert f"{name} ({path}): " in printed and f"in {lengths[name]} steps" in printed
     assert len(runs["hhim"]["subgoals"]) == lengths["hhim"] and runs["bc"]["subgoals"] is None
     assert f"wrote {out}" in printed
@@ -64,11 +69,11 @@ def test_gif_of_the_evaluation_episode(checkpoints, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("problem", ["missing", "not a checkpoint"])
-def test_bad_checkpoint_is_one_line(problem, checkpoints, tmp_path, capsys):
+def test_bad_checkpoint_is_one_line(problem, untrained, tmp_path, capsys):
     path = tmp_path / "x.pt"
     if problem == "not a checkpoint":
         path.write_text("hello")
-    code, stderr = main_exit(capsys, "render_rollout.py", "--checkpoint", checkpoints["hhim"],
+    code, stderr = main_exit(capsys, "render_rollout.py", "--checkpoint", untrained["hhim"],
                              "--checkpoint", path, "--out", tmp_path / "r.gif")
     assert code == 2 and stderr.count("\n") == 1 and stderr.startswith(f"error: {path}")
     assert not (tmp_path / "r.gif").exists()

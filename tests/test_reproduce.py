@@ -9,7 +9,10 @@ import numpy as np
 import pytest
 import torch
 
+import checkpoints
+import cli
 import common
+import harness
 import reproduce
 
 
@@ -144,8 +147,10 @@ def test_dask_local_cluster_runs_the_same_jobs(tmp_path):
 
 
 def test_tiny_end_to_end_run(tmp_path, capsys):
-    """Every row on both datasets (one small dataset of 12 episodes stands in for both) with 4
-    iterations: the jobs are the scripts' real command lines, run as reproduce.py runs them."""
+    """Every row with 4 iterations on a small dataset of 12 episodes: the jobs are the scripts'
+    real command lines, run as reproduce.py runs them. The mediocre dataset's jobs (the same
+    command lines on another file) are finished runs already, so that the run resumes past them
+    and the table holds both datasets."""
     from conftest import run_main, run_script
     data_dir = tmp_path / "data"
     data_dir.mkdir()
@@ -153,18 +158,24 @@ def test_tiny_end_to_end_run(tmp_path, capsys):
              "--pairs-per-layout", "1", "--out", data_dir / "optimal.npz", "--eval-episodes", "0")
     (data_dir / "mediocre.npz").write_bytes((data_dir / "optimal.npz").read_bytes())
     results = tmp_path / "results"
+    for name in ["hhim_init"] + [name for name, _, _, _ in reproduce.ROWS.values()]:
+        _fake_run(results / "runs", name, "mediocre", 0, [0.25] * 3, [0.25] * 3)
     command = ["reproduce.py", "--preset", "smoke", "--results", str(results), "--data-dir",
                str(data_dir), "--workers", "2", "--extra=--batch-size 8"]
     result = run_script(*command, timeout=600)
     assert result.returncode == 0, result.stderr[-2000:]
-    assert "20 jobs, 2 already done, 18 to run" in result.stdout
+    assert "20 jobs, 11 already done, 9 to run" in result.stdout
     assert "FAILED" not in result.stdout and "did not finish" not in result.stdout
     table = (results / "table1.md").read_text()
     for row in reproduce.ROWS:
         assert f"| {row} | " in table and f"| {row} | - " not in table
+        assert table.count(f"| {row} | ") == 2  # best and last policies
+    for row in reproduce.ROWS:  # the mediocre columns: the finished runs' 0.25
+        best = next(line for line in table.splitlines() if line.startswith(f"| {row} | "))
+        assert best.split(" | ")[4].startswith("0.250"), best
     assert (results / "table1.png").exists() and (results / "curves.png").exists()
     capsys.readouterr()
-    reproduce.main(common.cli(reproduce.Args, command[1:]))  # resumes: nothing left to run
+    reproduce.main(cli.parse(reproduce.Args, command[1:]))  # resumes: nothing left to run
     assert "20 jobs, 20 already done, 0 to run" in capsys.readouterr().out
 
 
@@ -173,7 +184,7 @@ def test_best_policy_is_one_evaluation_chosen_on_setting_1_ties_to_the_later():
              {"iteration": 2, "setting_1": 0.7, "setting_2": 0.1, "setting_3": 0.2},
              {"iteration": 3, "setting_1": 0.7, "setting_2": 0.3, "setting_3": 0.4},
              {"iteration": 4, "setting_1": 0.6, "setting_2": 1.0, "setting_3": 1.0}]
-    assert common.best_evaluation(curve) == curve[2]  # not the per-column maxima (0.7, 1.0, 1.0)
+    assert harness.best_evaluation(curve) == curve[2]  # not the per-column maxima (0.7, 1.0, 1.0)
 
 
 def test_fidelity_figures_against_a_hand_made_table():
@@ -218,7 +229,7 @@ def test_finished_files_made_in_another_world_are_refused(tmp_path, capsys):
     run = results / "runs" / "bc-optimal-s0"
     run.mkdir(parents=True)
     (run / "results.json").write_text("{}")
-    torch.save({"format": common.CHECKPOINT_FORMAT, "algorithm": "bc"},
+    torch.save({"format": checkpoints.CHECKPOINT_FORMAT, "algorithm": "bc"},
                run / "checkpoint.pt")  # no physics record: world v2
     with pytest.raises(SystemExit) as exit_info:
         reproduce.main(reproduce.Args(preset="smoke", results=str(results),

@@ -9,6 +9,7 @@ import pytest
 
 import common
 import env_pointmaze
+import evaluation
 
 
 def test_env_module_owns_the_world_and_common_re_exports_it():
@@ -141,11 +142,11 @@ def test_start_goal_pairs():
 
 
 def test_evaluation_episodes():
-    episodes = common.evaluation_episodes(3, per_layout=10, seed=1)
+    episodes = evaluation.evaluation_episodes(3, per_layout=10, seed=1)
     assert len(episodes) == 120
     assert all(e in set(common.start_goal_pairs(3)) for e in episodes)
-    assert episodes == common.evaluation_episodes(3, per_layout=10, seed=1)
-    assert episodes != common.evaluation_episodes(3, per_layout=10, seed=2)
+    assert episodes == evaluation.evaluation_episodes(3, per_layout=10, seed=1)
+    assert episodes != evaluation.evaluation_episodes(3, per_layout=10, seed=2)
 
 
 def _segments(tiles, ends, horizon=3):

@@ -1,0 +1,114 @@
+"""Checkpoints: what a training script writes and every other script reads.
+
+A checkpoint (CHECKPOINT_FORMAT) holds the algorithm, its Args, the physics it was trained under
+and a policy entry: a flat network, or the HL, LL and (for BCQ) imitation networks of a
+hierarchical policy, each rebuilt by networks.build_network. Loading refuses a file of another
+format, other physics or another algorithm with one ValueError; the *_or_exit forms end a CLI
+with one line instead.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+
+import torch
+
+from cli import exit_with_error
+from common import physics, physics_mismatch
+from evaluation import FlatPolicy, Policy, hierarchical_policy
+from networks import BCQ_THRESHOLD, VRN, GaussianMLP, Network, build_network
+
+
+CHECKPOINT_FORMAT = "horible-vrn/1"
+
+
+def flat_entry(net: Network) -> dict:
+    return {"kind": "flat", "net": net.entry()}
+
+
+def hierarchical_entry(hl: VRN, ll: GaussianMLP, imitation: VRN | None = None,
+                       threshold: float = BCQ_THRESHOLD) -> dict:
+    return {"kind": "hierarchical", "hl": hl.entry(), "ll": ll.entry(),
+            "imitation": None if imitation is None else imitation.entry(), "threshold": threshold}
+
+
+def policy_from_entry(entry: dict) -> Policy:
+    if entry["kind"] == "flat":
+        return FlatPolicy(build_network(entry["net"]))
+    imitation = entry["imitation"] and build_network(entry["imitation"])
+    return hierarchical_policy(build_network(entry["hl"]), build_network(entry["ll"]), imitation,
+                               entry["threshold"])
+
+
+def save_checkpoint(path: str, algorithm: str, args, policy_entry: dict, **extra) -> None:
+    """Write a checkpoint atomically: weights, Args and what is needed to act."""
+    from dataclasses import asdict
+    checkpoint = {"format": CHECKPOINT_FORMAT, "algorithm": algorithm, "args": asdict(args),
+                  "physics": physics(), "policy": policy_entry, **extra}
+    tmp = f"{path}.tmp{os.getpid()}"
+    torch.save(checkpoint, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: str, algorithms=None) -> dict:
+    """Load a checkpoint; a missing, corrupted or wrong-kind file raises one ValueError."""
+    if not os.path.isfile(path):
+        raise ValueError(f"{path}: no such file")
+    try:
+        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # torch raises many kinds for a file that is not a checkpoint
+        raise ValueError(f"{path}: not a readable checkpoint ({type(error).__name__})") from None
+    if not isinstance(checkpoint, dict) or checkpoint.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path}: not a {CHECKPOINT_FORMAT} checkpoint")
+    mismatch = physics_mismatch(checkpoint.get("physics"))
+    if mismatch:
+        raise ValueError(f"{path}: {mismatch}")
+    if algorithms is not None and checkpoint["algorithm"] not in algorithms:
+        raise ValueError(f"{path}: a '{checkpoint['algorithm']}' checkpoint, expected one of "
+                         f"{sorted(algorithms)}")
+    try:
+        policy_from_entry(checkpoint["policy"])
+    except (KeyError, TypeError, RuntimeError) as error:
+        raise ValueError(f"{path}: corrupted policy ({type(error).__name__}: {error})") from None
+    return checkpoint
+
+
+def load_policy(path: str) -> Policy:
+    """Any script's checkpoint -> a policy that `evaluate` runs."""
+    return policy_from_entry(load_checkpoint(path)["policy"])
+
+
+def hierarchical_entry_or_exit(path: str, algorithms, args, flag: str) -> dict:
+    """The policy entry of a hierarchical checkpoint that a run builds on (`flag`); its HL VRN must
+    have the form that --vrn-residual asks for (a chain of runs uses one form)."""
+    entry = load_checkpoint_or_exit(path, algorithms)["policy"]
+    residual = entry["hl"]["spec"].get("residual")
+    if residual != args.vrn_residual:
+        exit_with_error(f"{flag} {path}: its HL VRN has residual={residual}, this run has "
+                        f"--vrn-residual {args.vrn_residual}: give every run of a chain the same")
+    return entry
+
+
+def stage1_entry_or_exit(args, uses_hl: bool = True) -> dict:
+    """The policy entry of the horible_stage1.py checkpoint `--stage1` (of stage 2 and HBCQ); a
+    run that takes only its LL (`uses_hl=False`) may have the other VRN form, or be an hhim.py one."""
+    if args.stage1 is None:
+        exit_with_error("--stage1 PATH (a horible_stage1.py checkpoint) is required")
+    if not uses_hl:
+        return load_checkpoint_or_exit(args.stage1, {"stage1", "stage1_init", "hhim"})["policy"]
+    return hierarchical_entry_or_exit(args.stage1, {"stage1", "stage1_init"}, args, "--stage1")
+
+
+def load_checkpoint_or_exit(path: str, algorithms=None) -> dict:
+    try:
+        return load_checkpoint(path, algorithms)
+    except ValueError as error:
+        exit_with_error(str(error))
+
+
+def sha256(path: str) -> str:
+    """The SHA-256 of a file: a collector checkpoint's, recorded in its datasets and in
+    collectors/collectors.json."""
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()

@@ -1,0 +1,283 @@
+"""The datasets' files: the schema, writing, loading with validation, and Minari.
+
+A dataset is an .npz of the arrays of DATASET_SCHEMA and a `meta` JSON string (dataset_meta);
+load_dataset refuses one that breaks the schema, its episode structure, the built-in layouts or
+the world's physics. The same arrays go into and come back from the local Minari store
+(save_minari, read_minari; `--dataset minari:NAME`). Schema, validation and Minari:
+docs/datasets.md.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+import warnings
+
+import numpy as np
+import torch
+
+from cli import check_writable, exit_with_error
+from common import (GRID, NUM_DATA_LAYOUTS, NUM_OPTIONS, T_MAX, H, layouts, physics,
+                    physics_mismatch, tiles_of)
+
+
+# key: (dtype: "float32" exactly, or any "bool" / "integer" dtype, trailing shape, length given by
+# "N" transitions or "E" episodes)
+DATASET_SCHEMA = {
+    "observations": ("float32", (6,), "N"), "actions": ("float32", (2,), "N"),
+    "next_observations": ("float32", (6,), "N"), "rewards": ("float32", (), "N"),
+    "terminals": ("bool", (), "N"), "timeouts": ("bool", (), "N"),
+    "episode_ids": ("integer", (), "N"), "goals": ("integer", (2,), "N"),
+    "layouts": ("bool", (GRID, GRID), "E"), "layout_ids": ("integer", (), "E"),
+    "expert_options": ("integer", (), "N"),
+}
+DTYPE_KINDS = {"float32": "f", "bool": "b", "integer": "iu"}
+MINARI_PREFIX = "minari:"  # --dataset minari:NAME reads NAME from the local Minari store
+
+
+def dataset_meta(**fields) -> str:
+    import gymnasium
+    import mujoco
+    versions = {"numpy": np.__version__, "torch": torch.__version__, "mujoco": mujoco.__version__,
+                "gymnasium": gymnasium.__version__}
+    return json.dumps({**fields, "T": T_MAX, "H": H, "physics": physics(), "versions": versions})
+
+
+def save_dataset(path: str, data: dict) -> None:
+    """Write an npz atomically: a temporary file beside `path`, then a rename."""
+    tmp = f"{path}.tmp{os.getpid()}.npz"
+    try:
+        np.savez_compressed(tmp, **data)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def _read_npz(path: str) -> dict:
+    """The arrays of an .npz dataset, unvalidated; a problem raises ValueError (without path)."""
+    if not os.path.isfile(path):
+        raise ValueError("no such file")
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            return {key: archive[key] for key in archive.files}
+    except Exception as error:  # np.load raises many kinds for a file that is not an npz
+        raise ValueError(f"not a readable .npz file ({type(error).__name__}: {error})") from None
+
+
+def load_dataset(path: str) -> dict:
+    """Load and validate a dataset: an .npz file, or `minari:NAME` from the local Minari store
+    (see read_minari); any problem raises one ValueError naming the file and the problem."""
+    def fail(problem: str):
+        raise ValueError(f"{path}: {problem}")
+
+    try:
+        data = (read_minari(path[len(MINARI_PREFIX):]) if path.startswith(MINARI_PREFIX)
+                else _read_npz(path))
+    except ValueError as error:
+        fail(str(error))
+    missing = [k for k in (*DATASET_SCHEMA, "meta") if k not in data]
+    if missing:
+        fail(f"missing keys {missing}")
+    sizes = {"N": len(data["actions"]), "E": len(data["layout_ids"])}
+    for key, (dtype, shape, length) in DATASET_SCHEMA.items():
+        array = data[key]
+        if (array.dtype != np.float32 if dtype == "float32"
+                else array.dtype.kind not in DTYPE_KINDS[dtype]):
+            fail(f"'{key}' has dtype {array.dtype}, expected {dtype}")
+        if array.shape != (sizes[length], *shape):
+            fail(f"'{key}' has shape {array.shape}, expected {(sizes[length], *shape)}")
+        if dtype == "float32" and not np.isfinite(array).all():
+            fail(f"'{key}' holds NaN or infinite values")
+    try:
+        data["meta"] = json.loads(str(data["meta"]))
+    except json.JSONDecodeError:
+        fail("'meta' is not a JSON string")
+    mismatch = physics_mismatch(data["meta"].get("physics"))
+    if mismatch:
+        fail(f"{mismatch}: collect it again")
+    n, e = sizes["N"], sizes["E"]
+    ids = data["episode_ids"]
+    if n == 0 or e == 0:
+        fail("no transitions")
+    if ids[0] != 0 or ids[-1] != e - 1 or not np.isin(np.diff(ids), (0, 1)).all():
+        fail(f"episode_ids must run contiguously from 0 to {e - 1}")
+    ends = np.append(ids[1:] != ids[:-1], True)
+    flagged = data["terminals"] | data["timeouts"]
+    if not np.array_equal(flagged, ends) or (data["terminals"] & data["timeouts"]).any():
+        fail("each episode must end with exactly one terminal or timeout flag, on its last step")
+    inner = ~ends[:-1]
+    if not np.allclose(data["next_observations"][:-1][inner], data["observations"][1:][inner]):
+        fail("next_observations do not match the following observations within episodes")
+    if not np.array_equal(data["rewards"], np.where(data["terminals"], 0.0, -1.0)):
+        fail("rewards must be -1 per step and 0 on reaching the goal")
+    if not (data["goals"] == data["goals"][np.flatnonzero(np.append(True, ends[:-1]))][ids]).all():
+        fail("goals change within an episode")
+    if not (0 <= data["expert_options"]).all() or not (data["expert_options"] < NUM_OPTIONS).all():
+        fail(f"expert_options must lie in 0..{NUM_OPTIONS - 1}")
+    layout_ids = data["layout_ids"]
+    if not ((0 <= layout_ids) & (layout_ids < 2 * NUM_DATA_LAYOUTS)).all():
+        fail(f"layout_ids must lie in 0..{2 * NUM_DATA_LAYOUTS - 1} (the built-in layouts), "
+             f"found {layout_ids[(layout_ids < 0) | (layout_ids >= 2 * NUM_DATA_LAYOUTS)][0]}")
+    differs = np.flatnonzero((data["layouts"] != layouts()[layout_ids]).any(axis=(1, 2)))
+    if len(differs):
+        fail(f"layouts[{differs[0]}] is not the built-in layout {layout_ids[differs[0]]} that "
+             f"layout_ids[{differs[0]}] names")
+    goals = data["goals"]
+    off_grid = np.flatnonzero(((goals < 0) | (goals >= GRID)).any(axis=1))
+    if len(off_grid):
+        fail(f"goal {tuple(goals[off_grid[0]].tolist())} of episode {ids[off_grid[0]]} is off the "
+             f"{GRID} x {GRID} grid")
+    on_wall = np.flatnonzero(data["layouts"][ids, goals[:, 0], goals[:, 1]])
+    if len(on_wall):
+        fail(f"goal {tuple(goals[on_wall[0]].tolist())} of episode {ids[on_wall[0]]} is a wall "
+             "of its layout")
+    return data
+
+
+def load_dataset_or_exit(path: str) -> dict:
+    """load_dataset for a CLI: any problem is one line on stderr and exit status 2."""
+    try:
+        return load_dataset(path)
+    except ValueError as error:
+        exit_with_error(str(error))
+
+
+# Datasets in Minari (pip install -e ".[minari]"; docs/datasets.md, Minari). One Minari episode per dataset
+# episode, in order: observations Dict(state (T+1, 6) float32 = s_0..s_T, goal (T+1, 2) int64),
+# actions, rewards, terminations (= terminals), truncations (= timeouts) and
+# infos["expert_options"], T each; once per episode its reset options {"layout": the 25 x 25
+# layout, "start", "goal": tiles} and the episode metadata "layout_id"; the dataset's `meta` JSON
+# in the dataset metadata under MINARI_META.
+
+MINARI_META = "horible_meta"
+
+
+def _minari():
+    try:
+        import minari
+    except ImportError:
+        raise ValueError('minari is not installed (pip install -e ".[minari]")') from None
+    return minari
+
+
+def minari_store() -> str:
+    """The local Minari store: $MINARI_DATASETS_PATH, else ~/.minari/datasets (the folder that
+    minari's get_dataset_path uses, without creating it)."""
+    return os.environ.get("MINARI_DATASETS_PATH",
+                          os.path.join(os.path.expanduser("~"), ".minari", "datasets"))
+
+
+def check_minari_name(name: str, flag: str) -> None:
+    """Refuse, before any work, a Minari dataset id that is malformed or already in the store."""
+    try:
+        _minari()
+        from minari.dataset.minari_dataset import parse_dataset_id
+        parse_dataset_id(name)
+    except ValueError as error:
+        exit_with_error(f"{flag} {name}: {str(error).splitlines()[0]}")
+    except TypeError:  # an id without its version
+        exit_with_error(f"{flag} {name}: a Minari dataset id is [NAMESPACE/]NAME-vVERSION, "
+                        "e.g. horible/optimal-v0")
+    if os.path.exists(os.path.join(minari_store(), name)):
+        exit_with_error(f"{flag} {name}: already in the Minari store {minari_store()} "
+                        f"(remove it with `minari delete {name}`)")
+    check_writable(minari_store(), f"{flag} {name}: the Minari store", folder=True)
+
+
+def save_minari(name: str, data: dict):
+    """Write a loaded dataset (load_dataset) into the local Minari store as dataset `name`, with
+    the env spec of PointMazeNav-v0; returns the MinariDataset. Raises ValueError when the
+    dataset's next_observations are not exactly the following observations within episodes
+    (Minari keeps one chain of observations per episode)."""
+    minari = _minari()
+    import gymnasium
+    from minari.data_collector import EpisodeBuffer
+    ends = np.append(data["episode_ids"][1:] != data["episode_ids"][:-1], True)
+    if not np.array_equal(data["next_observations"][:-1][~ends[:-1]],
+                          data["observations"][1:][~ends[:-1]]):
+        raise ValueError("next_observations differ from the following observations within an "
+                         "episode: Minari keeps one chain of observations per episode")
+    bounds = np.append(0, np.flatnonzero(ends) + 1)
+    buffers = []
+    for episode, (first, end) in enumerate(zip(bounds[:-1], bounds[1:])):
+        states = np.concatenate([data["observations"][first:end],
+                                 data["next_observations"][end - 1:end]])
+        goal = data["goals"][first]
+        buffers.append(EpisodeBuffer(
+            id=episode,
+            options={"layout": data["layouts"][episode], "start": tiles_of(states[:1, :2])[0],
+                     "goal": goal},
+            observations={"state": states, "goal": np.repeat(goal[None], len(states), axis=0)},
+            actions=data["actions"][first:end], rewards=data["rewards"][first:end],
+            terminations=data["terminals"][first:end], truncations=data["timeouts"][first:end],
+            infos={"expert_options": data["expert_options"][first:end]}))
+    observation_space = gymnasium.spaces.Dict({
+        "state": gymnasium.spaces.Box(-np.inf, np.inf, shape=(6,), dtype=np.float32),
+        "goal": gymnasium.spaces.Box(0, GRID - 1, shape=(2,), dtype=np.int64)})
+    with warnings.catch_warnings():  # minari's advice to name an author, e-mail and code link
+        warnings.simplefilter("ignore", UserWarning)
+        dataset = minari.create_dataset_from_buffers(
+            name, buffers, env="PointMazeNav-v0", eval_env="PointMazeNav-v0",
+            observation_space=observation_space,
+            algorithm_name=f"HORIBLe-VRN collect_data.py ({data['meta'].get('collector')})",
+            description="HORIBLe-VRN demonstrations (docs/datasets.md); per episode the "
+                        "reset options hold its layout, start and goal tiles",
+            requirements=["horible-vrn"])
+    dataset.storage.update_episode_metadata([{"layout_id": int(i)} for i in data["layout_ids"]])
+    dataset.storage.update_metadata({MINARI_META: json.dumps(data["meta"])})
+    return dataset
+
+
+def export_minari(name: str, data: dict, source: str) -> None:
+    """save_minari for a CLI: a problem is one line and exit status 2; prints what it wrote."""
+    start = time.time()
+    try:
+        dataset = save_minari(name, data)
+    except ValueError as error:
+        exit_with_error(f"{source}: {error}")
+    print(f"wrote Minari dataset {name} to {os.path.join(minari_store(), name)}: "
+          f"{dataset.total_episodes} episodes, {dataset.total_steps} steps, "
+          f"{dataset.storage.metadata['dataset_size']} MB, {time.time() - start:.1f} s")
+
+
+def read_minari(name: str) -> dict:
+    """The arrays of Minari dataset `name` as save_minari wrote them, unvalidated (load_dataset
+    validates them like an npz); a problem raises ValueError."""
+    minari = _minari()
+    try:
+        dataset = minari.load_dataset(name)
+    except Exception as error:  # minari raises FileNotFoundError, ValueError, ... for a bad id
+        raise ValueError(f"no dataset {name!r} in the Minari store {minari_store()} "
+                         f"({type(error).__name__})") from None
+    storage = dataset.storage
+    if MINARI_META not in storage.metadata:
+        raise ValueError("not a HORIBLe-VRN dataset (export_minari.py writes them)")
+    indices = range(storage.total_episodes)
+    episodes = list(storage.get_episodes(indices))
+    metadata = list(storage.get_episode_metadata(indices))
+    if not episodes:
+        raise ValueError("no transitions")
+
+    def joined(part) -> np.ndarray:
+        return np.concatenate([part(episode) for episode in episodes])
+
+    try:
+        return {
+            "observations": joined(lambda ep: ep["observations"]["state"][:-1]),
+            "actions": joined(lambda ep: ep["actions"]),
+            "next_observations": joined(lambda ep: ep["observations"]["state"][1:]),
+            "rewards": joined(lambda ep: ep["rewards"]),
+            "terminals": joined(lambda ep: ep["terminations"]),
+            "timeouts": joined(lambda ep: ep["truncations"]),
+            "episode_ids": np.repeat(np.arange(len(episodes)),
+                                     [len(episode["actions"]) for episode in episodes]),
+            "goals": joined(lambda ep: ep["observations"]["goal"][:-1]),
+            "layouts": np.stack([m["options"]["layout"] for m in metadata]),
+            "layout_ids": np.array([m["layout_id"] for m in metadata]),
+            "expert_options": joined(lambda ep: ep["infos"]["expert_options"]),
+            "meta": storage.metadata[MINARI_META],
+        }
+    except (KeyError, TypeError) as error:
+        raise ValueError(f"an episode lacks {error} (not written by export_minari.py)") from None

@@ -1,0 +1,218 @@
+"""Policies and the evaluation protocol (Sect. 3.2, 5.4).
+
+The interface that `rollout` drives (`Policy`), the two-level policy of Sect. 3.2
+(`HierarchicalPolicy`, `hierarchical_policy` from networks), flat policies, the prior-following HL
+(the scripted expert's and the premise's reference HL), batched lockstep rollouts, and the
+evaluation protocol: which episodes each setting runs and with which seeds (`evaluation_episodes`,
+`setting_episodes`, `eval_seed`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from common import (DIRECTIONS, NUM_OPTIONS, T_MAX, EpisodeMaps, H, PointMazeEnv, ll_features,
+                    start_goal_pairs, tiles_of, vrn_input)
+from networks import (BCQ_THRESHOLD, VRN, GaussianMLP, Network, bcq_allowed, constrained_argmax,
+                      device_of, readout)
+
+# ----------------------------------------------------------------------------------------------
+# Policies
+# ----------------------------------------------------------------------------------------------
+
+
+class Policy:
+    """The interface `rollout` drives: `reset` with the first batched observation, then `act`.
+
+    Observations are batched dicts: "state" (B, 6), "goal" (B, 2), "layout" (B, 25, 25).
+    """
+
+    def reset(self, obs: dict) -> None:
+        self.maps = EpisodeMaps.build(obs["layout"], obs["goal"])
+
+    def act(self, obs: dict) -> np.ndarray:
+        raise NotImplementedError
+
+
+class HierarchicalPolicy(Policy):
+    """The two-level architecture of Sect. 3.2.
+
+    A new HL action o is chosen from z^I when the agent's tile differs from the tile where the
+    current HL action began, when H steps have passed, or at the episode start; the LL acts
+    towards the sub-goal tile z_sg = that tile + the direction of o.
+    `choose_options(z_input) -> (B,) int` and `low_level(ll_features) -> (B, 2)` act on arrays.
+    """
+
+    def __init__(self, choose_options, low_level, horizon: int = H):
+        self.choose_options, self.low_level, self.horizon = choose_options, low_level, horizon
+
+    def reset(self, obs: dict) -> None:
+        super().reset(obs)
+        n = len(obs["state"])
+        self.options = np.zeros(n, dtype=np.int64)
+        self.segment_tiles = np.full((n, 2), -1, dtype=np.int64)
+        self.segment_steps = np.zeros(n, dtype=np.int64)
+
+    def act(self, obs: dict) -> np.ndarray:
+        states = obs["state"]
+        tiles = tiles_of(states[:, :2])
+        new = (tiles != self.segment_tiles).any(axis=1) | (self.segment_steps >= self.horizon)
+        if new.any():
+            rows = np.flatnonzero(new)
+            self.options[rows] = self.choose_options(vrn_input(states[rows], self.maps, rows))
+            self.segment_tiles[new] = tiles[new]
+            self.segment_steps[new] = 0
+        self.segment_steps += 1
+        subgoals = self.segment_tiles + DIRECTIONS[self.options]
+        return self.low_level(ll_features(states, subgoals, self.maps))
+
+
+class FlatPolicy(Policy):
+    """A flat policy a = net(ll_features towards the goal[, z^I]), deterministic (the mean)."""
+
+    def __init__(self, net: Network):
+        self.net = net
+
+    def act(self, obs: dict) -> np.ndarray:
+        device = device_of(self.net)
+        features = torch.as_tensor(ll_features(obs["state"], obs["goal"], self.maps), device=device)
+        z = (torch.as_tensor(vrn_input(obs["state"], self.maps), device=device)
+             if self.net.uses_vrn_input else None)
+        with torch.no_grad():
+            return self.net.mean_action(features, z).cpu().numpy()
+
+
+def hierarchical_policy(hl: VRN, ll: GaussianMLP, imitation: VRN | None = None,
+                        threshold: float = BCQ_THRESHOLD) -> HierarchicalPolicy:
+    """The Sect. 3.2 policy: HL = argmax of the VRN scores (constrained by an imitation model's
+    Eq. (11) mask when given), LL = the mean of pi(a | s, z_sg)."""
+    def choose_options(z: np.ndarray) -> np.ndarray:
+        z = torch.as_tensor(z, device=device_of(hl))
+        with torch.no_grad():
+            scores = hl.scores(z)
+            if imitation is None:
+                return scores.argmax(dim=-1).cpu().numpy()
+            return constrained_argmax(scores, bcq_allowed(imitation.scores(z), threshold)).cpu().numpy()
+
+    def low_level(features: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return ll.mean_action(torch.as_tensor(features, device=device_of(ll))).cpu().numpy()
+
+    return HierarchicalPolicy(choose_options, low_level)
+
+
+class PriorFollowingHL:
+    """The HL that follows the prior: the neighbour with the highest prior value (first of N, E,
+    S, W on ties); with probability `random_prob` a uniformly random direction instead (the
+    scripted expert's HL, collect_data.py; the premise's reference HL, docs/environment.md)."""
+
+    def __init__(self, random_prob: float, seed: int):
+        self.random_prob = random_prob
+        self.rng = np.random.default_rng(seed)
+
+    def __call__(self, z_input: np.ndarray) -> np.ndarray:
+        options = readout(z_input[:, 1]).argmax(axis=1)
+        noisy = self.rng.random(len(options)) < self.random_prob
+        options[noisy] = self.rng.integers(NUM_OPTIONS, size=int(noisy.sum()))
+        return options
+
+
+# ----------------------------------------------------------------------------------------------
+# Batched rollouts and the evaluation protocol (Sect. 5.4)
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Rollouts:
+    """What `rollout` returns: per-episode outcomes and, when recorded, the transitions."""
+
+    successes: np.ndarray  # (E,) bool
+    lengths: np.ndarray  # (E,) int
+    transitions: dict = field(default_factory=dict)  # per key a list of per-episode arrays
+
+    @property
+    def success_rate(self) -> float:
+        return float(self.successes.mean())
+
+
+def rollout(policy: Policy, episodes: list, seed: int, record: bool = False) -> Rollouts:
+    """Run `episodes` [(layout id or 25 x 25 array, start_tile, goal_tile), ...] in lockstep.
+
+    All envs step together with one batched `policy.act` per step; a finished env is not stepped
+    again (its action is ignored). Episode k is reset with seed `seed + k`. With `record`, the
+    transitions are kept, and the policy's `options` attribute, when it has one, as "options".
+    """
+    envs = [PointMazeEnv() for _ in episodes]
+    first = [env.reset(seed=seed + k, options={"layout": lay, "start": s, "goal": g})[0]
+             for k, (env, (lay, s, g)) in enumerate(zip(envs, episodes))]
+    obs = {key: np.stack([o[key] for o in first]) for key in ("state", "goal", "layout")}
+    obs["state"] = obs["state"].astype(np.float32)  # policies see the states a dataset stores
+    policy.reset(obs)
+    n = len(envs)
+    active = np.ones(n, dtype=bool)
+    successes = np.zeros(n, dtype=bool)
+    lengths = np.zeros(n, dtype=np.int64)
+    steps = []
+    for _ in range(T_MAX):
+        actions = np.clip(np.asarray(policy.act(obs), dtype=np.float32), -1.0, 1.0)
+        states = obs["state"].copy()
+        step = {"observations": obs["state"], "actions": actions, "active": active.copy()}
+        if record and hasattr(policy, "options"):
+            step["options"] = policy.options.copy()
+        for k in np.flatnonzero(active):
+            next_obs, _, terminated, _, _ = envs[k].step(actions[k])
+            states[k] = next_obs["state"]
+            lengths[k] += 1
+            if terminated:
+                successes[k], active[k] = True, False
+        step["next_observations"], step["terminals"] = states, successes & step["active"]
+        obs["state"] = states
+        if record:
+            steps.append(step)
+        if not active.any():
+            break
+    transitions = {}
+    if record:
+        for key in steps[0]:
+            if key != "active":
+                stacked = np.stack([s[key] for s in steps], axis=1)  # (E, T, ...)
+                transitions[key] = [stacked[k, : lengths[k]] for k in range(n)]
+    return Rollouts(successes, lengths, transitions)
+
+
+def evaluation_episodes(setting: int, per_layout: int, seed: int) -> list:
+    """Sect. 5.4: `per_layout` rollouts on each of the setting's 12 layouts, pairs sampled."""
+    rng = np.random.default_rng([seed, setting])
+    by_layout: dict = {}
+    for lid, s, g in start_goal_pairs(setting):
+        by_layout.setdefault(lid, []).append((lid, s, g))
+    return [pairs[k] for pairs in by_layout.values()
+            for k in rng.choice(len(pairs), size=per_layout, replace=per_layout > len(pairs))]
+
+
+def evaluate(policy: Policy, episodes: list, seed: int) -> dict:
+    """Success rate, mean episode length and per-episode outcomes of `episodes` (see rollout)."""
+    result = rollout(policy, episodes, seed)
+    return {"success_rate": result.success_rate, "mean_length": float(result.lengths.mean()),
+            "successes": result.successes.tolist(), "lengths": result.lengths.tolist()}
+
+
+def setting_episodes(setting: int, per_layout: int, seed: int) -> tuple[list, int]:
+    """What `evaluate_settings(..., seed)` runs for one setting: its episodes and the reset seed."""
+    return evaluation_episodes(setting, per_layout, seed), seed + 1000 * setting
+
+
+def evaluate_settings(policy: Policy, per_layout: int, seed: int) -> dict:
+    """{setting: evaluate(...)} for the three settings, `per_layout` episodes per layout."""
+    return {s: evaluate(policy, *setting_episodes(s, per_layout, seed)) for s in (1, 2, 3)}
+
+
+EVAL_SEED = 10**6  # evaluation episodes are seeded apart from training: see eval_seed
+
+
+def eval_seed(seed: int) -> int:
+    """The evaluation seed of a run with --seed `seed` (evaluate_settings' `seed`)."""
+    return EVAL_SEED + 1000 * seed

@@ -1,0 +1,207 @@
+"""What every training script shares: its arguments, seeding, device, --eval-only, and the
+bookkeeping of its run folder (evaluations, TensorBoard, checkpoint.pt, results.json).
+
+A training script's `main` makes a `Run` before any work, calls `run.evaluate` every --eval-every
+iterations and `run.finish` with its policy entry at the end; the best evaluation (the highest
+setting-1 success) and the last go into results.json. Usage and options: docs/algorithms.md.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+import torch
+
+from checkpoints import load_checkpoint_or_exit, policy_from_entry, save_checkpoint
+from cli import (AT_LEAST_1, NON_NEGATIVE, POSITIVE, UNIT, UNIT_OPEN_LOW, check_writable,
+                 exit_with_error)
+from dataset_io import MINARI_PREFIX
+from evaluation import Policy, eval_seed, evaluate_settings
+from networks import BCQ_THRESHOLD, VALUE_SCALE
+
+
+@dataclass
+class TrainArgs:
+    RANGES: ClassVar[dict] = {"iterations": AT_LEAST_1, "batch_size": AT_LEAST_1,
+                              "seed": NON_NEGATIVE, "eval_every": AT_LEAST_1,
+                              "eval_episodes": AT_LEAST_1}
+    dataset: str = "optimal.npz"
+    """the dataset to learn from: an .npz (collect_data.py writes one), or minari:NAME from the
+    local Minari store (export_minari.py)"""
+    iterations: int = 10000
+    """gradient steps"""
+    batch_size: int = 256
+    """samples per gradient step"""
+    seed: int = 0
+    """seed of the network initialisation and of the batches"""
+    cuda: bool = False
+    """train on the GPU (evaluation rollouts run on the CPU either way)"""
+    eval_every: int = 2500
+    """evaluate in the three settings every this many iterations (and at the end)"""
+    eval_episodes: int = 10
+    """evaluation episodes per layout in each setting (12 layouts: 120 per setting)"""
+    out: str | None = None
+    """run folder for checkpoint.pt and results.json (default: runs/ALGORITHM-DATASET-sSEED)"""
+    overwrite: bool = False
+    """replace the finished run (checkpoint.pt, results.json) that --out may hold"""
+    eval_only: bool = False
+    """only evaluate --checkpoint in the three settings and print the success rates"""
+    checkpoint: str | None = None
+    """the checkpoint that --eval-only evaluates"""
+
+
+@dataclass
+class VRNArgs(TrainArgs):
+    """The arguments of a script whose policy has a VRN."""
+
+    vrn_residual: bool = False
+    """the residual VRN (the prior crop plus a learned correction), an ablation; default: the
+    refined-value VRN of Sect. 3.3 (networks.VRN)"""
+
+
+@dataclass
+class BCQArgs(VRNArgs):
+    """The HL offline RL of horible_stage2.py and hbcq.py; defaults of discrete BCQ (sfujim/BCQ)."""
+
+    RANGES: ClassVar[dict] = {**TrainArgs.RANGES, "learning_rate": POSITIVE, "gamma": UNIT,
+                              "tau": UNIT_OPEN_LOW, "threshold": UNIT, "kappa": POSITIVE}
+
+    stage1: str | None = None
+    """a horible_stage1.py checkpoint (stage1/stage1_init): its LL pi; stage 2 also uses its HL
+    (hbcq.py without --init-from-stage1 also takes an hhim.py checkpoint's LL, an ablation)"""
+    batch_size: int = 64
+    """HL segments per gradient step"""
+    learning_rate: float = 3e-4
+    """Adam learning rate alpha_BCQ"""
+    gamma: float = 0.99
+    """discount gamma of r^Z and gamma^Z (Eq. 5)"""
+    tau: float = 0.005
+    """Polyak rate of the target network, every step (Alg. 2, l. 17)"""
+    threshold: float = BCQ_THRESHOLD
+    """tau_BCQ of Eq. (11): o is allowed where omega(o | z) / max omega >= this"""
+    kappa: float = VALUE_SCALE
+    """kappa of the Huber loss l_kappa of Eq. (13): quadratic for TD errors below it, linear
+    above; the VRN's value unit (returns are -1 per step), calibrated on the held-out fit of Q
+    (docs/algorithms.md, horible_stage2.py)"""
+
+
+def seed_everything(seed: int) -> None:
+    import random
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def train_device(args: TrainArgs) -> torch.device:
+    if args.cuda and not torch.cuda.is_available():
+        exit_with_error("--cuda given but no CUDA device is available")
+    return torch.device("cuda" if args.cuda else "cpu")
+
+
+def eval_policy_settings(policy: Policy, args: TrainArgs) -> dict:
+    """{setting: success rate} of deterministic `policy` in settings 1-3 (Sect. 5.4)."""
+    results = evaluate_settings(policy, args.eval_episodes, eval_seed(args.seed))
+    return {s: r["success_rate"] for s, r in results.items()}
+
+
+def eval_only(args: TrainArgs, algorithms) -> None:
+    """--eval-only: evaluate a checkpoint of one of `algorithms` and print its success rates."""
+    if args.checkpoint is None:
+        exit_with_error("--eval-only needs --checkpoint PATH")
+    checkpoint = load_checkpoint_or_exit(args.checkpoint, algorithms)
+    rates = eval_policy_settings(policy_from_entry(checkpoint["policy"]), args)
+    print(json.dumps({"checkpoint": args.checkpoint, "success_rate": rates}))
+
+
+def tensorboard_writer(folder: str):
+    """A TensorBoard SummaryWriter logging into `folder`, or None when tensorboard is missing."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        return None
+    return SummaryWriter(folder)
+
+
+RUN_FILES = ("checkpoint.pt", "results.json")  # what a finished run folder holds
+
+
+def best_evaluation(curve: list) -> dict:
+    """A run's best policy: the evaluation with the highest setting-1 success (the layouts of the
+    data), ties to the later one; its three settings are reported together."""
+    return max(reversed(curve), key=lambda point: point["setting_1"])
+
+
+class Run:
+    """Bookkeeping of one training run: run folder, TensorBoard when installed, evaluations
+    (the best and the last), `checkpoint.pt` and `results.json`.
+
+    Made before any work (its wall time counts from then): it refuses a folder that cannot be
+    written, and one that holds a finished run unless --overwrite. The folder itself is made at
+    the first log, so that a run refused later (a bad dataset) leaves nothing behind."""
+
+    def __init__(self, algorithm: str, args: TrainArgs):
+        self.algorithm, self.args, self.start = algorithm, args, time.time()
+        stem = os.path.splitext(os.path.basename(args.dataset.removeprefix(MINARI_PREFIX)))[0]
+        self.out = args.out or os.path.join("runs", f"{algorithm}-{stem}-s{args.seed}")
+        finished = [name for name in RUN_FILES if os.path.exists(os.path.join(self.out, name))]
+        if finished and not args.overwrite:
+            exit_with_error(f"{self.out} holds a finished run ({', '.join(finished)}): pass "
+                            "--overwrite to replace it, or another --out")
+        check_writable(self.out, "--out", folder=True)
+        self.opened, self.writer = False, None
+        self.curve: list = []
+
+    def _open(self) -> None:
+        """Make the run folder and its TensorBoard writer, once; the event files of a run that
+        --overwrite replaces go first, so that TensorBoard shows this run alone."""
+        if self.opened:
+            return
+        self.opened = True
+        os.makedirs(self.out, exist_ok=True)
+        for name in os.listdir(self.out) if self.args.overwrite else ():
+            if name.startswith("events.out.tfevents."):
+                os.remove(os.path.join(self.out, name))
+        self.writer = tensorboard_writer(self.out)
+
+    def log(self, iteration: int, scalars: dict) -> None:
+        self._open()
+        if self.writer is not None:
+            for tag, value in scalars.items():
+                self.writer.add_scalar(tag, value, iteration)
+
+    def evaluate(self, iteration: int, policy: Policy) -> dict:
+        rates = eval_policy_settings(policy, self.args)
+        self.curve.append({"iteration": iteration, **{f"setting_{s}": r for s, r in rates.items()}})
+        self.log(iteration, {f"eval/success_setting_{s}": r for s, r in rates.items()})
+        from tqdm import tqdm
+        tqdm.write(f"[{self.algorithm}] iteration {iteration}: success " +
+                   " ".join(f"s{s}={r:.3f}" for s, r in rates.items()))
+        return rates
+
+    def finish(self, policy_entry: dict, **extra) -> dict:
+        """Save the checkpoint and results.json: the best evaluation (best_evaluation) and the
+        last, each with its three settings."""
+        if not self.curve:
+            raise RuntimeError("finish() before any evaluation")
+        save_checkpoint(os.path.join(self.out, "checkpoint.pt"), self.algorithm, self.args,
+                        policy_entry)
+        keys = [f"setting_{s}" for s in (1, 2, 3)]
+        best = best_evaluation(self.curve)
+        results = {"algorithm": self.algorithm, "dataset": self.args.dataset, "seed": self.args.seed,
+                   "best": {k: best[k] for k in keys}, "best_iteration": best["iteration"],
+                   "last": {k: self.curve[-1][k] for k in keys}, "curve": self.curve,
+                   "wall_time_s": round(time.time() - self.start, 1), **extra}
+        tmp = os.path.join(self.out, "results.json.tmp")
+        with open(tmp, "w") as f:
+            json.dump(results, f, indent=2)
+        os.replace(tmp, os.path.join(self.out, "results.json"))
+        if self.writer is not None:
+            self.writer.close()
+        print(f"[{self.algorithm}] wrote {self.out}/checkpoint.pt and results.json "
+              f"(best {results['best']}, last {results['last']}, {results['wall_time_s']} s)")
+        return results

@@ -1,0 +1,127 @@
+"""Same seed, same numbers, for one script of each kind: bc.py (flat), hhim.py (hierarchical
+imitation) and horible_stage2.py (refinement, from a horible_stage1.py run over the hhim one).
+
+Each runs in process with a fixed seed on the tiny dataset (bc twice: both runs must end with
+identical checkpoint weights and identical learning curves). The figures of these runs are held
+against FIGURES: those of the same runs made with the code before common.py was split into
+modules, so that the split is shown to change no number. A run's weights enter as the sum and
+the sum of absolute values of each network's weights (float64), held to a relative tolerance of
+1e-6; the curves' success rates to one episode of the 12 per setting (1/12), so that a machine
+whose float rounding differs in the last bits (it can flip a borderline episode of a rollout) does
+not fail them. FIGURES were recorded with torch 2.13.0+cpu and mujoco 4.1.0 on the project's 2-core
+machine with one torch thread (as the tests run); under other torch or mujoco versions the
+comparison with FIGURES is skipped (bc's twice-with-the-same-seed check still runs).
+"""
+
+import json
+import os
+
+import mujoco
+import pytest
+import torch
+
+from conftest import run_main
+
+TINY = ["--eval-episodes", "1", "--seed", "5"]
+FLAT = ["--iterations", "30", "--eval-every", "15", "--batch-size", "32"]
+HIERARCHICAL = ["--iterations", "20", "--eval-every", "10", "--batch-size", "16"]
+
+FIGURES_VERSIONS = {"torch": "2.13.0+cpu", "mujoco": "4.1.0"}
+# recorded with the code before the split of common.py, on the tiny dataset
+FIGURES = {
+    "bc": {
+        "weights": {"net": [-17.414230698047504, 2642.809116501784]},
+        "curve": [
+            {"iteration": 15, "setting_1": 0.0, "setting_2": 0.0, "setting_3": 0.0},
+            {"iteration": 30, "setting_1": 0.0, "setting_2": 0.0, "setting_3": 0.0},
+        ],
+    },
+    "hhim": {
+        "weights": {
+            "hl": [-8.590881472016918, 676.4824932654592],
+            "ll": [6.689267511430444, 2650.085656823654],
+        },
+        "curve": [
+            {"iteration": 10, "setting_1": 0.0, "setting_2": 0.0, "setting_3": 0.08333333333333333},
+            {"iteration": 20, "setting_1": 0.0, "setting_2": 0.0, "setting_3": 0.16666666666666666},
+        ],
+    },
+    "horible_stage1": {
+        "weights": {
+            "hl": [-5.518107498688096, 678.3754037791609],
+            "ll": [56.14067049328423, 2659.115237998313],
+        },
+        "curve": [
+            {"iteration": 10, "setting_1": 0.0, "setting_2": 0.16666666666666666,
+             "setting_3": 0.08333333333333333},
+            {"iteration": 20, "setting_1": 0.08333333333333333, "setting_2": 0.0, "setting_3": 0.0},
+        ],
+    },
+    "horible_stage2": {
+        "weights": {
+            "hl": [-0.7112482336797257, 679.3017935380467],
+            "ll": [56.14067049328423, 2659.115237998313],
+            "imitation": [-5.518107498688096, 678.3754037791609],
+        },
+        "curve": [
+            {"iteration": 10, "setting_1": 0.0, "setting_2": 0.0, "setting_3": 0.0},
+            {"iteration": 20, "setting_1": 0.08333333333333333, "setting_2": 0.0, "setting_3": 0.0},
+        ],
+    },
+}
+
+
+def fingerprint(folder) -> dict:
+    """The weights of a run's checkpoint, as (sum, sum of absolute values) per network, and its
+    learning curve."""
+    checkpoint = torch.load(os.path.join(folder, "checkpoint.pt"), map_location="cpu",
+                            weights_only=True)
+    weights = {}
+    for key in ("net", "hl", "ll", "imitation"):
+        entry = checkpoint["policy"].get(key)
+        if entry:
+            flat = torch.cat([v.flatten().double() for v in entry["state_dict"].values()])
+            weights[key] = [float(flat.sum()), float(flat.abs().sum())]
+    with open(os.path.join(folder, "results.json")) as f:
+        curve = json.load(f)["curve"]
+    return {"weights": weights, "curve": curve}
+
+
+@pytest.fixture(scope="module")
+def runs(tiny_dataset, tmp_path_factory):
+    """{name: [fingerprint of each run]}: bc twice, hhim, stage 1 over it, stage 2 over that."""
+    root = tmp_path_factory.mktemp("same_seed")
+    shared = [*TINY, "--dataset", tiny_dataset]
+    for k in (0, 1):
+        run_main("bc.py", *shared, *FLAT, "--out", root / f"bc{k}")
+    run_main("hhim.py", *shared, *HIERARCHICAL, "--out", root / "hhim")
+    run_main("horible_stage1.py", *shared, *HIERARCHICAL, "--init",
+             root / "hhim" / "checkpoint.pt", "--out", root / "horible_stage1")
+    run_main("horible_stage2.py", *shared, *HIERARCHICAL, "--stage1",
+             root / "horible_stage1" / "checkpoint.pt", "--out", root / "horible_stage2")
+    prints = {"bc": [fingerprint(root / f"bc{k}") for k in (0, 1)]}
+    for name in ("hhim", "horible_stage1", "horible_stage2"):
+        prints[name] = [fingerprint(root / name)]
+    return prints
+
+
+def test_the_same_seed_gives_the_same_weights_and_curve(runs):
+    first, second = runs["bc"]
+    assert first == second
+    assert len(first["curve"]) == 2
+
+
+@pytest.mark.parametrize("script", ["bc", "hhim", "horible_stage1", "horible_stage2"])
+def test_the_figures_are_those_of_the_code_before_the_split(runs, script):
+    versions = {"torch": torch.__version__, "mujoco": mujoco.__version__}
+    if versions != FIGURES_VERSIONS:
+        pytest.skip(f"FIGURES were recorded under {FIGURES_VERSIONS}, this is {versions}")
+    got, recorded = runs[script][0], FIGURES[script]
+    assert set(got["weights"]) == set(recorded["weights"])
+    for key, sums in recorded["weights"].items():
+        assert got["weights"][key] == pytest.approx(sums, rel=1e-6), key
+    assert [point["iteration"] for point in got["curve"]] == \
+        [point["iteration"] for point in recorded["curve"]]
+    for point, expected in zip(got["curve"], recorded["curve"]):
+        for setting in ("setting_1", "setting_2", "setting_3"):
+            assert point[setting] == pytest.approx(expected[setting], abs=1 / 12 + 1e-9)
