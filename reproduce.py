@@ -9,7 +9,7 @@ runs made under other physics (their recorded world) are refused before anything
 Jobs run in local processes (`--workers`), or on a Dask cluster (`--dask ADDRESS`,
 `pip install -e ".[cluster]"`; the results folder must then be on a filesystem the workers share).
 
-    python reproduce.py --preset quick            # all rows, 1 seed, short runs (~20 min, 2 cores)
+    python reproduce.py --preset quick            # all rows, 1 seed, short runs (~13 min, 2 cores)
     python reproduce.py --preset paper            # 10 seeds, the paper's iteration counts
     python reproduce.py --table-only              # rebuild the tables and plots from finished runs
 """
