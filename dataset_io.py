@@ -144,12 +144,12 @@ def load_dataset_or_exit(path: str) -> dict:
         exit_with_error(str(error))
 
 
-# Datasets in Minari (pip install -e ".[minari]"; docs/datasets.md, Minari). One Minari episode per dataset
+# Datasets in Minari (pip install -e ".[minari]"; docs/datasets.md). One Minari episode per dataset
 # episode, in order: observations Dict(state (T+1, 6) float32 = s_0..s_T, goal (T+1, 2) int64),
 # actions, rewards, terminations (= terminals), truncations (= timeouts) and
-# infos["expert_options"], T each; once per episode its reset options {"layout": the 25 x 25
-# layout, "start", "goal": tiles} and the episode metadata "layout_id"; the dataset's `meta` JSON
-# in the dataset metadata under MINARI_META.
+# infos["expert_options"], T each; once per episode its reset options {"layout": the 25 x 25 layout,
+# "start", "goal": tiles} and the episode metadata "layout_id"; the dataset's `meta` JSON in the
+# dataset metadata under MINARI_META.
 
 MINARI_META = "horible_meta"
 

@@ -136,6 +136,19 @@ def best_evaluation(curve: list) -> dict:
     return max(reversed(curve), key=lambda point: point["setting_1"])
 
 
+def run_folder(algorithm: str, args: TrainArgs) -> str:
+    """A run's folder: --out, or runs/ALGORITHM-DATASET-sSEED; refused in one line when it holds
+    a finished run (unless --overwrite) or cannot be written."""
+    stem = os.path.splitext(os.path.basename(args.dataset.removeprefix(MINARI_PREFIX)))[0]
+    out = args.out or os.path.join("runs", f"{algorithm}-{stem}-s{args.seed}")
+    finished = [name for name in RUN_FILES if os.path.exists(os.path.join(out, name))]
+    if finished and not args.overwrite:
+        exit_with_error(f"{out} holds a finished run ({', '.join(finished)}): pass "
+                        "--overwrite to replace it, or another --out")
+    check_writable(out, "--out", folder=True)
+    return out
+
+
 class Run:
     """Bookkeeping of one training run: run folder, TensorBoard when installed, evaluations
     (the best and the last), `checkpoint.pt` and `results.json`.
@@ -146,13 +159,7 @@ class Run:
 
     def __init__(self, algorithm: str, args: TrainArgs):
         self.algorithm, self.args, self.start = algorithm, args, time.time()
-        stem = os.path.splitext(os.path.basename(args.dataset.removeprefix(MINARI_PREFIX)))[0]
-        self.out = args.out or os.path.join("runs", f"{algorithm}-{stem}-s{args.seed}")
-        finished = [name for name in RUN_FILES if os.path.exists(os.path.join(self.out, name))]
-        if finished and not args.overwrite:
-            exit_with_error(f"{self.out} holds a finished run ({', '.join(finished)}): pass "
-                            "--overwrite to replace it, or another --out")
-        check_writable(self.out, "--out", folder=True)
+        self.out = run_folder(algorithm, args)
         self.opened, self.writer = False, None
         self.curve: list = []
 

@@ -5,9 +5,10 @@ among the free neighbours) trained by double DQN [34] (squared TD error) with HE
 goals: tiles the episode reached later, the prior recomputed for each), acting by epsilon-greedy
 argmax while training and by argmax when evaluated. LL: the MLP
 `networks.SquashedGaussianMLP` trained by SAC [17] (`online_rl.SAC`: twin critics, automatic
-entropy tuning) on the sub-goal task. The HL decides exactly at Algorithm 1's segment starts (episode start, tile change,
-H steps), from the same z^I (`common.vrn_input`), and the LL sees the same features
-(`common.ll_features`) as the offline learners, so its data fits their generative model.
+entropy tuning) on the sub-goal task. The HL decides exactly at Algorithm 1's segment starts
+(episode start, tile change, H steps), from the same z^I (`common.vrn_input`), and the LL sees the
+same features (`common.ll_features`) as the offline learners, so its data fits their generative
+model.
 
 LL sub-task, as the LL sees it (`ll_outcomes`): the sub-episode ends when the agent leaves the
 tile where the HL action began; every step earns the distance (tiles) it closed towards the

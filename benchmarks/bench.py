@@ -1,6 +1,6 @@
 """Throughput of the maze world, the expert collector, evaluation and the training steps.
 
-    python benchmarks/bench.py                 # about 3 minutes on 2 CPU cores
+    python benchmarks/bench.py                 # about 90 s on 2 CPU cores
     python benchmarks/bench.py --out bench.json
 
 Measures, in one process and on the same model:
@@ -225,7 +225,7 @@ def _conv_shape(batch: int) -> tuple[int, int, int]:
     return batch * common.CROP**2, 9 * c, c
 
 
-def _loops(args: Args, data: dict) -> dict:
+def _loops(args: Args, data: dict, collector) -> dict:
     """name -> (make, matmul shape): `make()` builds the networks and returns `step(rng)`, one
     iteration of the script's loop (batch, losses, backward, optimiser steps); the shape
     (M, K, N) of a dense matmul like the loop's largest, its reference."""
@@ -332,14 +332,13 @@ def _loops(args: Args, data: dict) -> dict:
         "stage2": refinement(horible_stage2),
         "hbcq": refinement(hbcq),
     }
-    loops.update(_collector_loops(args))
+    loops.update(_collector_loops(collector))
     return loops
 
 
-def _collector_loops(args: Args) -> dict:
-    """train_collector.py's SAC update of the LL and its double-DQN update of the HL, on replays
-    filled by its own loop."""
-    collector = _filled_collector(args)
+def _collector_loops(collector) -> dict:
+    """train_collector.py's SAC update of the LL and its double-DQN update of the HL, on the
+    replays of `collector` (_filled_collector)."""
     collector_args = collector.args
 
     def sac():
@@ -368,16 +367,16 @@ def matmul_gflops(shape: tuple[int, int, int], seconds: float, rounds: int = 3) 
     return best
 
 
-def bench_compute(args: Args) -> dict:
+def bench_compute(args: Args, collector) -> dict:
     """(f) Per loop: the FLOPs of one iteration (torch's flop counter: matmuls and
     convolutions, forward and backward), iterations/s on `--torch-threads` threads, the achieved
     GFLOP/s, and their ratio to a dense float32 matmul of the loop's largest shape measured
-    here too."""
+    here too; the collector's loops on `collector` (_filled_collector)."""
     from torch.utils.flop_counter import FlopCounterMode
     torch.set_flush_denormal(True)  # as horible_stage1.py
     data, source = _training_data(args)
     result = {"train_source": source, "torch_threads": torch.get_num_threads(), "loops": {}}
-    for name, (make, shape) in _loops(args, data).items():
+    for name, (make, shape) in _loops(args, data, collector).items():
         torch.manual_seed(args.seed)
         rng = np.random.default_rng(args.seed)
         step = make()
@@ -437,8 +436,7 @@ def _filled_collector(args: Args):
     return collector
 
 
-def bench_collector(args: Args) -> dict:
-    collector = _filled_collector(args)
+def bench_collector(args: Args, collector) -> dict:
     collector_args = collector.args
     result = {}
     for name, learn in (("collector_act_only", False), ("collector", True)):
@@ -473,9 +471,10 @@ def main(args: Args) -> dict:
         print("(e) evaluate ...", flush=True)
         figures.update(bench_evaluate(args.seed))
     print("(f) training loops ...", flush=True)
-    figures.update(bench_compute(args))
+    collector = _filled_collector(args)  # (f) times its updates, (g) its loop
+    figures.update(bench_compute(args, collector))
     print("(g) train_collector.py ...", flush=True)
-    figures.update(bench_collector(args))
+    figures.update(bench_collector(args, collector))
     if not args.skip_collect:
         figures["paper_estimates"] = paper_estimates(figures, len(os.sched_getaffinity(0)))
     figures["total_s"] = time.perf_counter() - t0
@@ -531,7 +530,7 @@ def main(args: Args) -> dict:
               f"{loop['matmul_gflop_per_s']:.1f} | {loop['ratio']:.2f} |")
     if "paper_estimates" in figures:
         estimates = figures["paper_estimates"]
-        print(f"\n(h) reproduce.py --preset paper, estimated: minutes per job (one seed, one "
+        print("\n(h) reproduce.py --preset paper, estimated: minutes per job (one seed, one "
               "dataset; evaluations at the expert's to the failing policy's cost)")
         print("| job | iterations | training min | with its evaluations, min |\n|---|---|---|---|")
         for job, e in estimates["jobs"].items():

@@ -122,14 +122,7 @@ def without_episodes(data: dict, held_out: np.ndarray, source: str) -> dict:
 
 
 def main(args: Args) -> dict:
-    name = os.path.basename(args.dataset.removeprefix(dataset_io.MINARI_PREFIX))
-    stem = os.path.splitext(name)[0]
-    out = args.out or os.path.join("runs", f"q_fit-{stem}-s{args.seed}")
-    finished = [name for name in harness.RUN_FILES if os.path.exists(os.path.join(out, name))]
-    if finished and not args.overwrite:
-        cli.exit_with_error(f"{out} holds a finished run ({', '.join(finished)}): pass "
-                            "--overwrite to replace it, or another --out")
-    cli.check_writable(out, "--out", folder=True)
+    out = harness.run_folder("q_fit", args)
     checkpoints.stage1_entry_or_exit(args)  # refused before any work
     data = dataset_io.load_dataset_or_exit(args.dataset)
     segments = common.hl_dataset(data, args.gamma)
