@@ -21,7 +21,6 @@ import checkpoints
 import cli
 import common
 import dataset_io
-import evaluation
 import harness
 import networks
 
@@ -46,11 +45,12 @@ def main(args: Args) -> None:
     data = dataset_io.load_dataset_or_exit(args.dataset)
     maps = common.dataset_maps(data)
     observations, episodes = data["observations"], data["episode_ids"]
-    features = common.ll_features(observations, data["goals"], maps, episodes)
+    features = common.mlp_input(args.mlp_input, observations, data["goals"], maps, episodes)
     actions = torch.as_tensor(data["actions"])
 
-    net = (networks.GaussianMLP() if args.arch == "mlp"
-           else networks.BCVRN(residual=args.vrn_residual))
+    net = (networks.GaussianMLP(mlp_input=args.mlp_input) if args.arch == "mlp"
+           else networks.BCVRN(residual=args.vrn_residual, mlp_input=args.mlp_input))
+    net.fit_input(features)
     net = net.to(device)
     optimizer = torch.optim.Adam(net.parameters(), lr=args.learning_rate)
     rng = np.random.default_rng(args.seed)
@@ -67,8 +67,7 @@ def main(args: Args) -> None:
         if iteration % 100 == 0:
             run.log(iteration, {"losses/nll": loss.item()})
         if iteration % args.eval_every == 0 or iteration == args.iterations:
-            run.evaluate(iteration, evaluation.FlatPolicy(net.eval()))
-            net.train()
+            run.evaluate(iteration, checkpoints.flat_entry(net))
     run.finish(checkpoints.flat_entry(net))
 
 

@@ -79,10 +79,21 @@ def load_policy(path: str) -> Policy:
     return policy_from_entry(load_checkpoint(path)["policy"])
 
 
-def hierarchical_entry_or_exit(path: str, algorithms, args, flag: str) -> dict:
-    """The policy entry of a hierarchical checkpoint that a run builds on (`flag`); its HL VRN must
-    have the form that --vrn-residual asks for (a chain of runs uses one form)."""
+def ll_entry_or_exit(path: str, algorithms, args, flag: str) -> dict:
+    """The policy entry of a hierarchical checkpoint whose LL a run builds on (`flag`); its LL must
+    take the MLP input that --mlp-input asks for (a chain of runs uses one form)."""
     entry = load_checkpoint_or_exit(path, algorithms)["policy"]
+    form = entry["ll"]["spec"].get("mlp_input", "relative")
+    if form != args.mlp_input:
+        exit_with_error(f"{flag} {path}: its LL takes the {form} MLP input, this run has "
+                        f"--mlp-input {args.mlp_input}: give every run of a chain the same")
+    return entry
+
+
+def hierarchical_entry_or_exit(path: str, algorithms, args, flag: str) -> dict:
+    """The policy entry of a hierarchical checkpoint whose HL and LL a run builds on (`flag`); its
+    HL VRN must have the form that --vrn-residual asks for, its LL the --mlp-input."""
+    entry = ll_entry_or_exit(path, algorithms, args, flag)
     residual = entry["hl"]["spec"].get("residual")
     if residual != args.vrn_residual:
         exit_with_error(f"{flag} {path}: its HL VRN has residual={residual}, this run has "
@@ -96,7 +107,7 @@ def stage1_entry_or_exit(args, uses_hl: bool = True) -> dict:
     if args.stage1 is None:
         exit_with_error("--stage1 PATH (a horible_stage1.py checkpoint) is required")
     if not uses_hl:
-        return load_checkpoint_or_exit(args.stage1, {"stage1", "stage1_init", "hhim"})["policy"]
+        return ll_entry_or_exit(args.stage1, {"stage1", "stage1_init", "hhim"}, args, "--stage1")
     return hierarchical_entry_or_exit(args.stage1, {"stage1", "stage1_init"}, args, "--stage1")
 
 

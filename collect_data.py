@@ -73,8 +73,9 @@ TURN_FIRST_SPEED, TURN_FIRST_ANGLE = 0.5, np.pi / 4  # below this speed, no forw
 # the heading is within this angle of the desired acceleration: turn first, then go
 
 
-def controller(features: np.ndarray) -> np.ndarray:
-    """The expert LL: fly to the target tile centre at a capped speed, steering the heading.
+def controller(features: np.ndarray, noise: np.ndarray | None = None) -> np.ndarray:
+    """The expert LL: fly to the target tile centre at a capped speed, steering the heading
+    (deterministic: `noise`, the evaluation protocol's, is not used).
 
     Desired velocity towards the target (capped at SPEED_CAP), desired acceleration to reach it,
     heading turned towards that acceleration (PD on the wrapped angle error), thrust = the

@@ -112,10 +112,16 @@ def hl_segments(tiles: np.ndarray, episode_ends: np.ndarray, horizon: int = H) -
 PAD = CROP // 2
 NEIGHBOURS_8 = np.array([[0, 1], [1, 1], [1, 0], [1, -1], [0, -1], [-1, -1], [-1, 0], [-1, 1]])
 FEATURE_DIM = 17  # see ll_features
-TARGET_COLUMNS = slice(7, 9)  # the columns of ll_features that hold the target minus the position
-# ll_features towards the sub-goal of option o = those towards the start tile + SUBGOAL_SHIFTS[o]
-SUBGOAL_SHIFTS = np.zeros((NUM_OPTIONS, FEATURE_DIM), dtype=np.float32)
-SUBGOAL_SHIFTS[:, TARGET_COLUMNS] = DIRECTIONS
+# the two forms of the MLP input (--mlp-input): "relative" (ll_features) and "paper"
+# (paper_ll_features); per form its width and the two columns that hold the target tile
+MLP_INPUTS = ("relative", "paper")
+FEATURE_DIMS = {"relative": FEATURE_DIM, "paper": 16}
+TARGET_COLUMNS = {"relative": slice(7, 9), "paper": slice(6, 8)}
+# an input towards the sub-goal of option o = the one towards the start tile + SUBGOAL_SHIFTS[form][o]
+SUBGOAL_SHIFTS = {form: np.zeros((NUM_OPTIONS, dim), dtype=np.float32)
+                  for form, dim in FEATURE_DIMS.items()}
+for _form, _shifts in SUBGOAL_SHIFTS.items():
+    _shifts[:, TARGET_COLUMNS[_form]] = DIRECTIONS
 
 
 @dataclass
@@ -194,6 +200,29 @@ def ll_features(states: np.ndarray, target_tiles: np.ndarray, maps: EpisodeMaps,
                           axis=1).astype(np.float32)
 
 
+def paper_ll_features(states: np.ndarray, target_tiles: np.ndarray, maps: EpisodeMaps,
+                      episodes=None) -> np.ndarray:
+    """The MLP input of Sect. 5.1 (B, 16): "the state s alongside the tile representing the
+    sub-goal, and an 8D binary occupancy vector for the neighboring tiles".
+
+    [s = x, y, theta, xdot, ydot, thetadot (6), target tile index (2), occupancy of the 8
+    neighbour tiles N, NE, ..., NW (8)], unnormalised: the networks standardise it with the
+    dataset's statistics (networks.Standardise).
+    """
+    states = np.asarray(states, dtype=np.float32)
+    episodes = _rows(maps, episodes)
+    occupancy = _neighbours(maps.walls, tiles_of(states[:, :2]), NEIGHBOURS_8, episodes)
+    return np.concatenate([states, np.asarray(target_tiles, dtype=np.float32), occupancy],
+                          axis=1).astype(np.float32)
+
+
+def mlp_input(form: str, states: np.ndarray, target_tiles: np.ndarray, maps: EpisodeMaps,
+              episodes=None) -> np.ndarray:
+    """The MLP input of `form` ("relative": ll_features, "paper": paper_ll_features)."""
+    features = {"relative": ll_features, "paper": paper_ll_features}[form]
+    return features(states, target_tiles, maps, episodes)
+
+
 def episode_goals(data: dict) -> np.ndarray:
     """The goal tile of each episode (E, 2) of a loaded dataset."""
     first = np.flatnonzero(np.append(True, data["episode_ids"][1:] != data["episode_ids"][:-1]))
@@ -267,24 +296,34 @@ class HLData:
         """(S, 4) prior values of each segment's start-tile N, E, S, W neighbours."""
         return _neighbours(self.maps.prior, self.start_tiles, DIRECTIONS, self.episodes)
 
-    def ll_inputs(self, index: np.ndarray, options: np.ndarray | None = None):
+    def ll_inputs(self, index: np.ndarray, options: np.ndarray | None = None,
+                  form: str = "relative"):
         """The LL terms of segments `index`, packed over their R real steps (no padding).
 
-        Returns the MLP inputs towards the sub-goal z_sg = start tile + direction of o, (R, O, 17)
-        under every option o, or (R, 17) under `options` (B,) alone; the actions (R, 2); and the
-        batch row of each step (R,), for summing the steps of each segment.
+        Returns the MLP inputs of `form` towards the sub-goal z_sg = start tile + direction of o,
+        (R, O, D) under every option o, or (R, D) under `options` (B,) alone; the actions (R, 2);
+        and the batch row of each step (R,), for summing the steps of each segment.
         """
         lengths = self.lengths[index]
         rows = np.repeat(np.arange(len(index)), lengths)
         first_row = np.repeat(np.cumsum(lengths) - lengths, lengths)
         steps = self.starts[index][rows] + np.arange(len(rows)) - first_row
-        towards_start = ll_features(self.observations[steps], self.start_tiles[index][rows],
-                                    self.maps, self.episodes[index][rows])
-        if options is None:  # the features are built once; each option moves the target
-            features = towards_start[:, None] + SUBGOAL_SHIFTS[None]
+        towards_start = mlp_input(form, self.observations[steps], self.start_tiles[index][rows],
+                                  self.maps, self.episodes[index][rows])
+        shifts = SUBGOAL_SHIFTS[form]  # the features are built once; each option moves the target
+        if options is None:
+            features = towards_start[:, None] + shifts[None]
         else:
-            features = towards_start + SUBGOAL_SHIFTS[np.asarray(options)[rows]]
+            features = towards_start + shifts[np.asarray(options)[rows]]
         return features, self.actions[steps], rows
+
+    def ll_statistics_inputs(self, form: str, segments: int = 10000) -> np.ndarray:
+        """(R * O, D) LL inputs whose statistics normalise the paper form: every real step of a
+        fixed random subset of `segments` segments, towards the sub-goal of every option."""
+        index = np.random.default_rng(0).choice(len(self), size=min(segments, len(self)),
+                                                replace=False)
+        features = self.ll_inputs(np.sort(index), form=form)[0]
+        return features.reshape(-1, features.shape[-1])
 
 
 def heuristic_labels(start_tiles, end_tiles, episodes, start_priors) -> np.ndarray:
@@ -353,7 +392,7 @@ def segment_log_likelihoods(hl: VRN, ll: GaussianMLP, data: HLData, index: np.nd
     """The terms of Eq. (4), (8), (9) for segments `index`, on the networks' device:
     log omega(o | z^I_{h_i}) (B, O) and sum_t log pi(a_t | s_t, o) over each segment (B, O)."""
     device = next(hl.parameters()).device
-    features, actions, rows = data.ll_inputs(index)
+    features, actions, rows = data.ll_inputs(index, form=ll.mlp_input)
     z = torch.as_tensor(data.z_start(index), device=device)
     log_omega = torch.log_softmax(hl.scores(z), dim=-1)
     log_pi = ll.log_prob(torch.as_tensor(actions, device=device)[:, None],

@@ -4,7 +4,9 @@ The interface that `rollout` drives (`Policy`), the two-level policy of Sect. 3.
 (`HierarchicalPolicy`, `hierarchical_policy` from networks), flat policies, the prior-following HL
 (the scripted expert's and the premise's reference HL), batched lockstep rollouts, and the
 evaluation protocol: which episodes each setting runs and with which seeds (`evaluation_episodes`,
-`setting_episodes`, `eval_seed`).
+`setting_episodes`, `eval_seed`) under the two protocols (`PROTOCOLS`): "sampled", the Gaussian
+policies' actions drawn from the learned Gaussian with seeded noise, the headline; and "mean",
+their means. The HL acts by its argmax under both.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from common import (DIRECTIONS, NUM_OPTIONS, T_MAX, EpisodeMaps, H, PointMazeEnv, ll_features,
+from common import (DIRECTIONS, NUM_OPTIONS, T_MAX, EpisodeMaps, H, PointMazeEnv, mlp_input,
                     start_goal_pairs, tiles_of, vrn_input)
 from networks import (BCQ_THRESHOLD, VRN, GaussianMLP, Network, bcq_allowed, constrained_argmax,
                       device_of, readout)
@@ -24,14 +26,29 @@ from networks import (BCQ_THRESHOLD, VRN, GaussianMLP, Network, bcq_allowed, con
 # ----------------------------------------------------------------------------------------------
 
 
+PROTOCOLS = ("sampled", "mean")  # how Gaussian policies act in an evaluation; the first is the headline
+NOISE_STREAM = 7  # the sampled protocol's noise: np.random.default_rng([reset seed, NOISE_STREAM])
+
+
 class Policy:
     """The interface `rollout` drives: `reset` with the first batched observation, then `act`.
 
-    Observations are batched dicts: "state" (B, 6), "goal" (B, 2), "layout" (B, 25, 25).
+    Observations are batched dicts: "state" (B, 6), "goal" (B, 2), "layout" (B, 25, 25). Under
+    the "sampled" protocol, `action_noise` gives the standard normal noise of each step's actions,
+    drawn for every row of the batch from a generator seeded at `reset`.
     """
 
-    def reset(self, obs: dict) -> None:
+    def reset(self, obs: dict, protocol: str = "mean", seed: int = 0) -> None:
+        if protocol not in PROTOCOLS:
+            raise ValueError(f"protocol {protocol!r}, expected one of {PROTOCOLS}")
         self.maps = EpisodeMaps.build(obs["layout"], obs["goal"])
+        self.noise_rng = np.random.default_rng([seed, NOISE_STREAM]) if protocol == "sampled" else None
+
+    def action_noise(self, rows: int) -> np.ndarray | None:
+        """(rows, 2) standard normals under the sampled protocol, None under the mean protocol."""
+        if self.noise_rng is None:
+            return None
+        return self.noise_rng.standard_normal((rows, 2)).astype(np.float32)
 
     def act(self, obs: dict) -> np.ndarray:
         raise NotImplementedError
@@ -43,14 +60,17 @@ class HierarchicalPolicy(Policy):
     A new HL action o is chosen from z^I when the agent's tile differs from the tile where the
     current HL action began, when H steps have passed, or at the episode start; the LL acts
     towards the sub-goal tile z_sg = that tile + the direction of o.
-    `choose_options(z_input) -> (B,) int` and `low_level(ll_features) -> (B, 2)` act on arrays.
+    `choose_options(z_input) -> (B,) int` and `low_level(features, noise) -> (B, 2)` act on
+    arrays: `features` the MLP input of form `mlp_input` (common.mlp_input), `noise` the
+    protocol's action noise (None: act with the mean).
     """
 
-    def __init__(self, choose_options, low_level, horizon: int = H):
+    def __init__(self, choose_options, low_level, horizon: int = H, mlp_input: str = "relative"):
         self.choose_options, self.low_level, self.horizon = choose_options, low_level, horizon
+        self.mlp_input = mlp_input
 
-    def reset(self, obs: dict) -> None:
-        super().reset(obs)
+    def reset(self, obs: dict, protocol: str = "mean", seed: int = 0) -> None:
+        super().reset(obs, protocol, seed)
         n = len(obs["state"])
         self.options = np.zeros(n, dtype=np.int64)
         self.segment_tiles = np.full((n, 2), -1, dtype=np.int64)
@@ -67,28 +87,35 @@ class HierarchicalPolicy(Policy):
             self.segment_steps[new] = 0
         self.segment_steps += 1
         subgoals = self.segment_tiles + DIRECTIONS[self.options]
-        return self.low_level(ll_features(states, subgoals, self.maps))
+        features = mlp_input(self.mlp_input, states, subgoals, self.maps)
+        return self.low_level(features, self.action_noise(len(states)))
+
+
+def as_tensor(array: np.ndarray | None, device: torch.device) -> torch.Tensor | None:
+    return None if array is None else torch.as_tensor(array, device=device)
 
 
 class FlatPolicy(Policy):
-    """A flat policy a = net(ll_features towards the goal[, z^I]), deterministic (the mean)."""
+    """A flat policy a = net(MLP input towards the goal[, z^I]): its mean, or a sample under the
+    sampled protocol (a deterministic net acts alike under both)."""
 
     def __init__(self, net: Network):
         self.net = net
 
     def act(self, obs: dict) -> np.ndarray:
         device = device_of(self.net)
-        features = torch.as_tensor(ll_features(obs["state"], obs["goal"], self.maps), device=device)
-        z = (torch.as_tensor(vrn_input(obs["state"], self.maps), device=device)
-             if self.net.uses_vrn_input else None)
+        features = mlp_input(self.net.mlp_input, obs["state"], obs["goal"], self.maps)
+        z = vrn_input(obs["state"], self.maps) if self.net.uses_vrn_input else None
+        noise = self.action_noise(len(features))
         with torch.no_grad():
-            return self.net.mean_action(features, z).cpu().numpy()
+            return self.net.action(as_tensor(features, device), as_tensor(z, device),
+                                   as_tensor(noise, device)).cpu().numpy()
 
 
 def hierarchical_policy(hl: VRN, ll: GaussianMLP, imitation: VRN | None = None,
                         threshold: float = BCQ_THRESHOLD) -> HierarchicalPolicy:
     """The Sect. 3.2 policy: HL = argmax of the VRN scores (constrained by an imitation model's
-    Eq. (11) mask when given), LL = the mean of pi(a | s, z_sg)."""
+    Eq. (11) mask when given), LL = pi(a | s, z_sg), its mean or a sample (the protocol)."""
     def choose_options(z: np.ndarray) -> np.ndarray:
         z = torch.as_tensor(z, device=device_of(hl))
         with torch.no_grad():
@@ -97,11 +124,13 @@ def hierarchical_policy(hl: VRN, ll: GaussianMLP, imitation: VRN | None = None,
                 return scores.argmax(dim=-1).cpu().numpy()
             return constrained_argmax(scores, bcq_allowed(imitation.scores(z), threshold)).cpu().numpy()
 
-    def low_level(features: np.ndarray) -> np.ndarray:
+    def low_level(features: np.ndarray, noise: np.ndarray | None) -> np.ndarray:
+        device = device_of(ll)
         with torch.no_grad():
-            return ll.mean_action(torch.as_tensor(features, device=device_of(ll))).cpu().numpy()
+            return ll.action(torch.as_tensor(features, device=device), None,
+                             as_tensor(noise, device)).cpu().numpy()
 
-    return HierarchicalPolicy(choose_options, low_level)
+    return HierarchicalPolicy(choose_options, low_level, mlp_input=ll.mlp_input)
 
 
 class PriorFollowingHL:
@@ -138,19 +167,21 @@ class Rollouts:
         return float(self.successes.mean())
 
 
-def rollout(policy: Policy, episodes: list, seed: int, record: bool = False) -> Rollouts:
+def rollout(policy: Policy, episodes: list, seed: int, record: bool = False,
+            protocol: str = "mean") -> Rollouts:
     """Run `episodes` [(layout id or 25 x 25 array, start_tile, goal_tile), ...] in lockstep.
 
     All envs step together with one batched `policy.act` per step; a finished env is not stepped
-    again (its action is ignored). Episode k is reset with seed `seed + k`. With `record`, the
-    transitions are kept, and the policy's `options` attribute, when it has one, as "options".
+    again (its action is ignored). Episode k is reset with seed `seed + k`, and the policy with
+    `protocol` and `seed` (the sampled protocol's noise). With `record`, the transitions are
+    kept, and the policy's `options` attribute, when it has one, as "options".
     """
     envs = [PointMazeEnv() for _ in episodes]
     first = [env.reset(seed=seed + k, options={"layout": lay, "start": s, "goal": g})[0]
              for k, (env, (lay, s, g)) in enumerate(zip(envs, episodes))]
     obs = {key: np.stack([o[key] for o in first]) for key in ("state", "goal", "layout")}
     obs["state"] = obs["state"].astype(np.float32)  # policies see the states a dataset stores
-    policy.reset(obs)
+    policy.reset(obs, protocol, seed)
     n = len(envs)
     active = np.ones(n, dtype=bool)
     successes = np.zeros(n, dtype=bool)
@@ -193,9 +224,9 @@ def evaluation_episodes(setting: int, per_layout: int, seed: int) -> list:
             for k in rng.choice(len(pairs), size=per_layout, replace=per_layout > len(pairs))]
 
 
-def evaluate(policy: Policy, episodes: list, seed: int) -> dict:
+def evaluate(policy: Policy, episodes: list, seed: int, protocol: str = "mean") -> dict:
     """Success rate, mean episode length and per-episode outcomes of `episodes` (see rollout)."""
-    result = rollout(policy, episodes, seed)
+    result = rollout(policy, episodes, seed, protocol=protocol)
     return {"success_rate": result.success_rate, "mean_length": float(result.lengths.mean()),
             "successes": result.successes.tolist(), "lengths": result.lengths.tolist()}
 
@@ -205,9 +236,10 @@ def setting_episodes(setting: int, per_layout: int, seed: int) -> tuple[list, in
     return evaluation_episodes(setting, per_layout, seed), seed + 1000 * setting
 
 
-def evaluate_settings(policy: Policy, per_layout: int, seed: int) -> dict:
+def evaluate_settings(policy: Policy, per_layout: int, seed: int, protocol: str = "mean") -> dict:
     """{setting: evaluate(...)} for the three settings, `per_layout` episodes per layout."""
-    return {s: evaluate(policy, *setting_episodes(s, per_layout, seed)) for s in (1, 2, 3)}
+    return {s: evaluate(policy, *setting_episodes(s, per_layout, seed), protocol)
+            for s in (1, 2, 3)}
 
 
 EVAL_SEED = 10**6  # evaluation episodes are seeded apart from training: see eval_seed

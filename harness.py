@@ -1,9 +1,11 @@
 """What every training script shares: its arguments, seeding, device, --eval-only, and the
 bookkeeping of its run folder (evaluations, TensorBoard, checkpoint.pt, results.json).
 
-A training script's `main` makes a `Run` before any work, calls `run.evaluate` every --eval-every
-iterations and `run.finish` with its policy entry at the end; the best evaluation (the highest
-setting-1 success) and the last go into results.json. Usage and options: docs/algorithms.md.
+A training script's `main` makes a `Run` before any work, calls `run.evaluate` with its policy
+entry every --eval-every iterations and `run.finish` with it at the end. Every evaluation runs
+both protocols (evaluation.PROTOCOLS); per protocol, the best evaluation (the highest setting-1
+success) and the last go into results.json, and the best one's policy into best_PROTOCOL.pt.
+Usage and options: docs/algorithms.md.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import json
 import os
 import time
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, Literal
 
 import numpy as np
 import torch
@@ -21,7 +23,7 @@ from checkpoints import load_checkpoint_or_exit, policy_from_entry, save_checkpo
 from cli import (AT_LEAST_1, NON_NEGATIVE, POSITIVE, UNIT, UNIT_OPEN_LOW, check_writable,
                  exit_with_error)
 from dataset_io import MINARI_PREFIX
-from evaluation import Policy, eval_seed, evaluate_settings
+from evaluation import PROTOCOLS, Policy, eval_seed, evaluate_settings
 from networks import BCQ_THRESHOLD, VALUE_SCALE
 
 
@@ -53,6 +55,12 @@ class TrainArgs:
     """only evaluate --checkpoint in the three settings and print the success rates"""
     checkpoint: str | None = None
     """the checkpoint that --eval-only evaluates"""
+    mlp_input: Literal["relative", "paper"] = "relative"
+    """the MLP input (common.mlp_input): relative (the offset within the tile, the target minus
+    the position, the velocities, cos/sin of the heading, the 8 occupancies) or paper (Sect. 5.1:
+    the state s, the target tile's index, the 8 occupancies; standardised by the dataset's
+    statistics, which the checkpoint keeps); a run that builds on another's checkpoint needs the
+    form of that checkpoint"""
 
 
 @dataclass
@@ -104,9 +112,12 @@ def train_device(args: TrainArgs) -> torch.device:
 
 
 def eval_policy_settings(policy: Policy, args: TrainArgs) -> dict:
-    """{setting: success rate} of deterministic `policy` in settings 1-3 (Sect. 5.4)."""
-    results = evaluate_settings(policy, args.eval_episodes, eval_seed(args.seed))
-    return {s: r["success_rate"] for s, r in results.items()}
+    """{protocol: {"setting_S": success rate}} of `policy` in settings 1-3 (Sect. 5.4) under
+    both protocols."""
+    return {protocol: {f"setting_{s}": r["success_rate"] for s, r in
+                       evaluate_settings(policy, args.eval_episodes, eval_seed(args.seed),
+                                         protocol).items()}
+            for protocol in PROTOCOLS}
 
 
 def eval_only(args: TrainArgs, algorithms) -> None:
@@ -130,10 +141,10 @@ def tensorboard_writer(folder: str):
 RUN_FILES = ("checkpoint.pt", "results.json")  # what a finished run folder holds
 
 
-def best_evaluation(curve: list) -> dict:
-    """A run's best policy: the evaluation with the highest setting-1 success (the layouts of the
-    data), ties to the later one; its three settings are reported together."""
-    return max(reversed(curve), key=lambda point: point["setting_1"])
+def best_evaluation(curve: list, protocol: str) -> dict:
+    """A run's best policy under `protocol`: the evaluation with the highest setting-1 success
+    (the layouts of the data), ties to the later one; its three settings are reported together."""
+    return max(reversed(curve), key=lambda point: point[protocol]["setting_1"])
 
 
 def run_folder(algorithm: str, args: TrainArgs) -> str:
@@ -151,7 +162,8 @@ def run_folder(algorithm: str, args: TrainArgs) -> str:
 
 class Run:
     """Bookkeeping of one training run: run folder, TensorBoard when installed, evaluations
-    (the best and the last), `checkpoint.pt` and `results.json`.
+    (per protocol the best and the last), `checkpoint.pt` (the last policy), `best_PROTOCOL.pt`
+    and `results.json`.
 
     Made before any work (its wall time counts from then): it refuses a folder that cannot be
     written, and one that holds a finished run unless --overwrite. The folder itself is made at
@@ -181,27 +193,38 @@ class Run:
             for tag, value in scalars.items():
                 self.writer.add_scalar(tag, value, iteration)
 
-    def evaluate(self, iteration: int, policy: Policy) -> dict:
-        rates = eval_policy_settings(policy, self.args)
-        self.curve.append({"iteration": iteration, **{f"setting_{s}": r for s, r in rates.items()}})
-        self.log(iteration, {f"eval/success_setting_{s}": r for s, r in rates.items()})
+    def evaluate(self, iteration: int, policy_entry: dict) -> dict:
+        """Evaluate the policy of `policy_entry` (as a checkpoint reloads it) under both
+        protocols; a new best under a protocol is saved to best_PROTOCOL.pt."""
+        rates = eval_policy_settings(policy_from_entry(policy_entry), self.args)
+        self.curve.append({"iteration": iteration, **rates})
+        self._open()
+        for protocol in PROTOCOLS:
+            self.log(iteration, {f"eval_{protocol}/success_{k}": r
+                                 for k, r in rates[protocol].items()})
+            if best_evaluation(self.curve, protocol)["iteration"] == iteration:
+                save_checkpoint(os.path.join(self.out, f"best_{protocol}.pt"), self.algorithm,
+                                self.args, policy_entry, iteration=iteration, protocol=protocol)
         from tqdm import tqdm
-        tqdm.write(f"[{self.algorithm}] iteration {iteration}: success " +
-                   " ".join(f"s{s}={r:.3f}" for s, r in rates.items()))
+        tqdm.write(f"[{self.algorithm}] iteration {iteration}: success " + ", ".join(
+            f"{protocol} " + " ".join(f"s{k[-1]}={r:.3f}" for k, r in rates[protocol].items())
+            for protocol in PROTOCOLS))
         return rates
 
     def finish(self, policy_entry: dict, **extra) -> dict:
-        """Save the checkpoint and results.json: the best evaluation (best_evaluation) and the
-        last, each with its three settings."""
+        """Save checkpoint.pt (the last policy) and results.json: per protocol the best
+        evaluation (best_evaluation) and the last, each with its three settings."""
         if not self.curve:
             raise RuntimeError("finish() before any evaluation")
         save_checkpoint(os.path.join(self.out, "checkpoint.pt"), self.algorithm, self.args,
                         policy_entry)
-        keys = [f"setting_{s}" for s in (1, 2, 3)]
-        best = best_evaluation(self.curve)
+        protocols = {}
+        for protocol in PROTOCOLS:
+            best = best_evaluation(self.curve, protocol)
+            protocols[protocol] = {"best": best[protocol], "best_iteration": best["iteration"],
+                                   "last": self.curve[-1][protocol]}
         results = {"algorithm": self.algorithm, "dataset": self.args.dataset, "seed": self.args.seed,
-                   "best": {k: best[k] for k in keys}, "best_iteration": best["iteration"],
-                   "last": {k: self.curve[-1][k] for k in keys}, "curve": self.curve,
+                   "mlp_input": self.args.mlp_input, **protocols, "curve": self.curve,
                    "wall_time_s": round(time.time() - self.start, 1), **extra}
         tmp = os.path.join(self.out, "results.json.tmp")
         with open(tmp, "w") as f:
@@ -209,6 +232,8 @@ class Run:
         os.replace(tmp, os.path.join(self.out, "results.json"))
         if self.writer is not None:
             self.writer.close()
-        print(f"[{self.algorithm}] wrote {self.out}/checkpoint.pt and results.json "
-              f"(best {results['best']}, last {results['last']}, {results['wall_time_s']} s)")
+        headline = PROTOCOLS[0]
+        print(f"[{self.algorithm}] wrote {self.out}/checkpoint.pt and results.json ({headline}: "
+              f"best {results[headline]['best']}, last {results[headline]['last']}, "
+              f"{results['wall_time_s']} s)")
         return results

@@ -25,7 +25,6 @@ import checkpoints
 import cli
 import common
 import dataset_io
-import evaluation
 import harness
 import networks
 
@@ -85,12 +84,7 @@ def main(args: Args) -> None:
                                 "losses/imitation": imitation_loss.item(),
                                 "charts/q_mean": q_labelled.mean().item()})
         if iteration % args.eval_every == 0 or iteration == args.iterations:
-            q.eval()
-            imitation.eval()
-            run.evaluate(iteration,
-                         evaluation.hierarchical_policy(q, ll, imitation, args.threshold))
-            q.train()
-            imitation.train()
+            run.evaluate(iteration, checkpoints.hierarchical_entry(q, ll, imitation, args.threshold))
     run.finish(checkpoints.hierarchical_entry(q, ll, imitation, args.threshold))
 
 

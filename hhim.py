@@ -24,7 +24,6 @@ import checkpoints
 import cli
 import common
 import dataset_io
-import evaluation
 import harness
 import networks
 
@@ -51,7 +50,7 @@ def hhim_losses(hl: networks.VRN, ll: networks.GaussianMLP, segments: common.HLD
     labels = segments.labels[index]
     z = torch.as_tensor(segments.z_start(index), device=device)
     hl_loss = F.cross_entropy(hl.scores(z), torch.as_tensor(labels, device=device))  # Eq. (15)
-    features, actions, _ = segments.ll_inputs(index, options=labels)  # sub-goal of o-bar
+    features, actions, _ = segments.ll_inputs(index, labels, ll.mlp_input)  # sub-goal of o-bar
     log_pi = ll.log_prob(torch.as_tensor(actions, device=device),
                          torch.as_tensor(features, device=device))  # (R,), real steps only
     return hl_loss, -log_pi.sum() / len(index)  # Eq. (16)
@@ -66,7 +65,9 @@ def main(args: Args) -> None:
     segments = common.hl_dataset(dataset_io.load_dataset_or_exit(args.dataset))
 
     hl = networks.VRN(residual=args.vrn_residual).to(device)
-    ll = networks.GaussianMLP().to(device)
+    ll = networks.GaussianMLP(mlp_input=args.mlp_input)
+    ll.fit_input(segments.ll_statistics_inputs(args.mlp_input))
+    ll = ll.to(device)
     optimizer = torch.optim.Adam([*hl.parameters(), *ll.parameters()], lr=args.learning_rate)
     rng = np.random.default_rng(args.seed)
 
@@ -80,9 +81,7 @@ def main(args: Args) -> None:
             run.log(iteration, {"losses/hl_cross_entropy": hl_loss.item(),
                                 "losses/ll_nll": ll_loss.item()})
         if iteration % args.eval_every == 0 or iteration == args.iterations:
-            run.evaluate(iteration, evaluation.hierarchical_policy(hl.eval(), ll.eval()))
-            hl.train()
-            ll.train()
+            run.evaluate(iteration, checkpoints.hierarchical_entry(hl, ll))
     run.finish(checkpoints.hierarchical_entry(hl, ll))
 
 

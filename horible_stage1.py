@@ -85,12 +85,14 @@ def main(args: Args) -> None:
     device = harness.train_device(args)
     torch.set_flush_denormal(True)  # posteriors of ~1e-40 (denormals) slow the LL backward 2x
     if args.init is None:
-        hl, ll = networks.VRN(residual=args.vrn_residual), networks.GaussianMLP()
+        hl, ll = networks.VRN(residual=args.vrn_residual), networks.GaussianMLP(mlp_input=args.mlp_input)
     else:
         entry = checkpoints.hierarchical_entry_or_exit(args.init, {"hhim"}, args, "--init")
         hl, ll = networks.build_network(entry["hl"]), networks.build_network(entry["ll"])
-    hl, ll = hl.to(device).train(), ll.to(device).train()
     segments = common.hl_dataset(dataset_io.load_dataset_or_exit(args.dataset))
+    if args.init is None:
+        ll.fit_input(segments.ll_statistics_inputs(args.mlp_input))
+    hl, ll = hl.to(device).train(), ll.to(device).train()
     accuracy_index = np.random.default_rng(evaluation.EVAL_SEED).choice(
         len(segments), size=min(args.accuracy_segments, len(segments)), replace=False)
 
@@ -112,9 +114,9 @@ def main(args: Args) -> None:
             run.log(iteration, {"losses/hl_nll": hl_loss.item(), "losses/ll_nll": ll_loss.item(),
                                 "charts/posterior_max": posterior.max(-1).values.mean().item()})
         if iteration % args.eval_every == 0 or iteration == args.iterations:
+            run.evaluate(iteration, checkpoints.hierarchical_entry(hl, ll))
             hl.eval()
             ll.eval()
-            run.evaluate(iteration, evaluation.hierarchical_policy(hl, ll))
             recovery = option_recovery(hl, ll, segments, accuracy_index)
             run.log(iteration, {f"diagnostics/{k}": v for k, v in recovery.items()
                                 if k != "best_permutation"})

@@ -27,7 +27,6 @@ import checkpoints
 import cli
 import common
 import dataset_io
-import evaluation
 import harness
 import networks
 
@@ -83,9 +82,8 @@ def main(args: Args) -> None:
         if iteration % 100 == 0:
             run.log(iteration, {"losses/td": loss.item(), "charts/q_mean": q_values.mean().item()})
         if iteration % args.eval_every == 0 or iteration == args.iterations:
-            policy = evaluation.hierarchical_policy(q.eval(), ll, omega, args.threshold)
-            run.evaluate(iteration, policy)  # the policy of Eq. (10)-(11)
-            q.train()
+            # the policy of Eq. (10)-(11)
+            run.evaluate(iteration, checkpoints.hierarchical_entry(q, ll, omega, args.threshold))
     run.finish(checkpoints.hierarchical_entry(q, ll, omega, args.threshold))  # Alg. 2, l. 19-20
 
 

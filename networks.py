@@ -12,7 +12,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from common import CROP, DIRECTIONS, FEATURE_DIM, GRID, PRIOR_CLIP
+from common import CROP, DIRECTIONS, FEATURE_DIMS, GRID, PRIOR_CLIP
 
 HIDDEN = 256  # width of the two hidden layers of every MLP
 VRN_CHANNELS = 32  # hidden channels of the VRN's 3x3 convolutions
@@ -47,28 +47,65 @@ class Network(nn.Module):
         return {"spec": self.spec, "state_dict": {k: v.cpu() for k, v in self.state_dict().items()}}
 
 
+def input_statistics(inputs: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-column mean and standard deviation + 1e-3 of a dataset's inputs (TD3+BC's rule)."""
+    return torch.as_tensor(inputs.mean(axis=0)), torch.as_tensor(inputs.std(axis=0) + 1e-3)
+
+
+class Standardise(nn.Module):
+    """x -> (x - mean) / std with a dataset's statistics (`fit`), kept as buffers so that they
+    travel in the checkpoint and a reloaded network acts the same."""
+
+    def __init__(self, dim: int):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("std", torch.ones(dim))
+
+    def fit(self, inputs: np.ndarray) -> None:
+        mean, std = input_statistics(inputs)
+        self.mean.copy_(mean)
+        self.std.copy_(std)
+
+    def forward(self, x):
+        return (x - self.mean) / self.std
+
+
 class GaussianMLP(Network):
     """The LL policy pi(a | s, z_sg) and the flat BC policy: a plain Gaussian over the actions.
 
-    Mean and log standard deviation from an MLP over `ll_features`; the dataset's actions are
-    clipped to [-1, 1] and modelled without squashing; acting takes the clipped mean.
+    Mean and log standard deviation from an MLP over the MLP input of form `mlp_input`
+    (common.mlp_input; the paper form standardised, see `fit_input`); the dataset's actions are
+    clipped to [-1, 1] and modelled without squashing. `action` acts with the mean, or with a
+    sample (the evaluation's "sampled" protocol); the rollout clips either to [-1, 1].
     """
 
     uses_vrn_input = False
 
-    def __init__(self, in_dim: int = FEATURE_DIM, hidden: int = HIDDEN):
-        super().__init__(in_dim=in_dim, hidden=hidden)
+    def __init__(self, in_dim: int | None = None, hidden: int = HIDDEN,
+                 mlp_input: str = "relative"):
+        in_dim = in_dim or FEATURE_DIMS[mlp_input]
+        super().__init__(in_dim=in_dim, hidden=hidden, mlp_input=mlp_input)
+        self.mlp_input = mlp_input
+        self.normalise = Standardise(in_dim) if mlp_input == "paper" else nn.Identity()
         self.body = mlp(in_dim, 4, hidden)
 
+    def fit_input(self, inputs: np.ndarray) -> None:
+        """Standardise the paper form by the statistics of `inputs`, the dataset's MLP inputs
+        (the relative form is used as it is)."""
+        if isinstance(self.normalise, Standardise):
+            self.normalise.fit(inputs)
+
     def forward(self, features, z=None):
-        mean, log_std = self.body(features).chunk(2, dim=-1)
+        mean, log_std = self.body(self.normalise(features)).chunk(2, dim=-1)
         return mean, log_std.clamp(*LOG_STD_RANGE)
 
     def log_prob(self, actions, features, z=None):
         return gaussian_log_prob(*self(features, z), actions)
 
-    def mean_action(self, features, z=None):
-        return self(features, z)[0]
+    def action(self, features, z=None, noise=None):
+        """The mean action; with `noise` (B, 2) of standard normals, the sample mean + std * noise."""
+        mean, log_std = self(features, z)
+        return mean if noise is None else mean + log_std.exp() * noise
 
 
 class SquashedGaussianMLP(GaussianMLP):
@@ -85,8 +122,9 @@ class SquashedGaussianMLP(GaussianMLP):
         log_prob = log_prob - (2 * (np.log(2) - u - nn.functional.softplus(-2 * u))).sum(-1)
         return torch.tanh(u), log_prob
 
-    def mean_action(self, features, z=None):
-        return torch.tanh(self(features)[0])
+    def action(self, features, z=None, noise=None):
+        mean, log_std = self(features)
+        return torch.tanh(mean if noise is None else mean + log_std.exp() * noise)
 
     def log_prob(self, actions, features, z=None):
         raise NotImplementedError("the learners model recorded actions with GaussianMLP")
@@ -163,36 +201,46 @@ class BCVRN(Network):
     """BC-VRN (Sect. 5.3): the VRN trunk, its features flattened into a fully-connected head as
     wide as the LL MLP, a linear output of the Gaussian's means and log standard deviations.
 
-    The head also receives `ll_features` (towards the goal tile): z^I has no position within the
-    tile, which the controller needs near walls (a deviation: docs/algorithms.md, Shared
-    implementation details).
+    The head also receives the MLP input of form `mlp_input` (towards the goal tile): z^I has no
+    position within the tile, which the controller needs near walls (a deviation:
+    docs/algorithms.md, Shared implementation details).
     """
 
     uses_vrn_input = True
 
     def __init__(self, channels: int = VRN_CHANNELS, layers: int = VRN_LAYERS,
-                 hidden: int = HIDDEN, residual: bool = False):
-        super().__init__(channels=channels, layers=layers, hidden=hidden, residual=residual)
+                 hidden: int = HIDDEN, residual: bool = False, mlp_input: str = "relative"):
+        super().__init__(channels=channels, layers=layers, hidden=hidden, residual=residual,
+                         mlp_input=mlp_input)
+        self.mlp_input = mlp_input
         self.vrn = VRN(channels, layers, residual=residual)
-        self.head = mlp(channels * CROP * CROP + FEATURE_DIM, 4, hidden)
+        in_dim = FEATURE_DIMS[mlp_input]
+        self.normalise = Standardise(in_dim) if mlp_input == "paper" else nn.Identity()
+        self.head = mlp(channels * CROP * CROP + in_dim, 4, hidden)
 
     def forward(self, features, z):
         trunk = self.vrn.features(z).flatten(1)
-        mean, log_std = self.head(torch.cat([trunk, features], dim=1)).chunk(2, dim=-1)
+        x = torch.cat([trunk, self.normalise(features)], dim=1)
+        mean, log_std = self.head(x).chunk(2, dim=-1)
         return mean, log_std.clamp(*LOG_STD_RANGE)
 
+    fit_input = GaussianMLP.fit_input
     log_prob = GaussianMLP.log_prob
-    mean_action = GaussianMLP.mean_action
+    action = GaussianMLP.action
 
 
 class DeterministicMLP(Network):
-    """The TD3+BC actor: tanh(MLP(normalised features)); the normalisation statistics are
-    buffers, so they travel in the checkpoint."""
+    """The TD3+BC actor: tanh(MLP(normalised MLP input of form `mlp_input`)), normalised in
+    either form (TD3+BC's rule); the statistics are buffers, so they travel in the checkpoint.
+    Deterministic: `action` ignores `noise`, so both evaluation protocols act alike."""
 
     uses_vrn_input = False
 
-    def __init__(self, in_dim: int = FEATURE_DIM, hidden: int = HIDDEN):
-        super().__init__(in_dim=in_dim, hidden=hidden)
+    def __init__(self, in_dim: int | None = None, hidden: int = HIDDEN,
+                 mlp_input: str = "relative"):
+        in_dim = in_dim or FEATURE_DIMS[mlp_input]
+        super().__init__(in_dim=in_dim, hidden=hidden, mlp_input=mlp_input)
+        self.mlp_input = mlp_input
         self.body = mlp(in_dim, 2, hidden)
         self.register_buffer("feature_mean", torch.zeros(in_dim))
         self.register_buffer("feature_std", torch.ones(in_dim))
@@ -200,7 +248,8 @@ class DeterministicMLP(Network):
     def forward(self, features, z=None):
         return torch.tanh(self.body((features - self.feature_mean) / self.feature_std))
 
-    mean_action = forward
+    def action(self, features, z=None, noise=None):
+        return self(features)
 
 
 NETWORKS = {cls.__name__: cls for cls in (GaussianMLP, SquashedGaussianMLP, VRN, BCVRN,

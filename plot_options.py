@@ -50,8 +50,9 @@ def empty_layout() -> np.ndarray:
     return layout
 
 
-def option_trajectories(low_level, steps: int) -> np.ndarray:
-    """(O, 4, steps + 1, 2) positions of the rollouts; `low_level(ll_features) -> actions`."""
+def option_trajectories(low_level, steps: int, mlp_input: str = "relative") -> np.ndarray:
+    """(O, 4, steps + 1, 2) positions of the rollouts; `low_level(features, noise) -> actions`
+    over the MLP input of form `mlp_input`."""
     layout = empty_layout()
     paths = np.zeros((common.NUM_OPTIONS, len(ORIENTATIONS), steps + 1, 2))
     for option in range(common.NUM_OPTIONS):
@@ -62,7 +63,8 @@ def option_trajectories(low_level, steps: int) -> np.ndarray:
             mujoco.mj_forward(env.model, env.data)
         obs = {"state": np.stack([env.state() for env in envs]),
                "goal": np.tile(GOAL, (len(envs), 1)), "layout": np.stack([layout] * len(envs))}
-        policy = evaluation.HierarchicalPolicy(lambda z, o=option: np.full(len(z), o), low_level)
+        policy = evaluation.HierarchicalPolicy(lambda z, o=option: np.full(len(z), o), low_level,
+                                               mlp_input=mlp_input)
         policy.reset(obs)
         for t in range(steps):
             paths[option, :, t] = obs["state"][:, :2]
@@ -101,11 +103,11 @@ def main(args: Args) -> None:
                             "no LL policy conditioned on HL actions")
     ll = networks.build_network(checkpoint["policy"]["ll"])
 
-    def low_level(features: np.ndarray) -> np.ndarray:
+    def low_level(features: np.ndarray, noise=None) -> np.ndarray:  # the mean action
         with torch.no_grad():
-            return ll.mean_action(torch.as_tensor(features)).numpy()
+            return ll.action(torch.as_tensor(features)).numpy()
 
-    paths = option_trajectories(low_level, args.steps)
+    paths = option_trajectories(low_level, args.steps, ll.mlp_input)
     plot(paths, f"{checkpoint['algorithm']}: LL behaviour per HL action", args.out)
     print(f"wrote {args.out}")
 

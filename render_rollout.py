@@ -18,7 +18,7 @@ red on failure.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Annotated, ClassVar
+from typing import Annotated, ClassVar, Literal
 
 import numpy as np
 import tyro
@@ -53,6 +53,9 @@ class Args:
     """the --seed of the run whose evaluation episode this is (evaluation.eval_seed)"""
     eval_episodes: int = 10
     """the run's --eval-episodes (episodes per layout), which fix the setting's episodes"""
+    protocol: Literal["sampled", "mean"] = "sampled"
+    """how the Gaussian policies act: sampled actions (the headline protocol) or their means
+    (evaluation.PROTOCOLS)"""
     out: str = "rollout.gif"
     """where to write the GIF"""
     every: int = 2
@@ -70,8 +73,8 @@ class Recorder(evaluation.Policy):
     def __init__(self, policy: evaluation.Policy):
         self.policy, self.subgoals = policy, []
 
-    def reset(self, obs: dict) -> None:
-        self.policy.reset(obs)
+    def reset(self, obs: dict, protocol: str = "mean", seed: int = 0) -> None:
+        self.policy.reset(obs, protocol, seed)
 
     def act(self, obs: dict) -> np.ndarray:
         actions = self.policy.act(obs)
@@ -81,12 +84,13 @@ class Recorder(evaluation.Policy):
         return actions
 
 
-def play(policy: evaluation.Policy, episodes: list, reset_seed: int, k: int) -> dict:
+def play(policy: evaluation.Policy, episodes: list, reset_seed: int, k: int,
+         protocol: str = "mean") -> dict:
     """Episode k as the evaluation runs it, in the batch of all `episodes` (a rollout of the episode
     alone rounds differently and drifts from it): its T + 1 states, the sub-goal of each step
     (None for a flat policy), success and length."""
     recorder = Recorder(policy)
-    result = evaluation.rollout(recorder, episodes, reset_seed, record=True)
+    result = evaluation.rollout(recorder, episodes, reset_seed, record=True, protocol=protocol)
     steps, length = result.transitions, int(result.lengths[k])
     states = np.concatenate([steps["observations"][k], steps["next_observations"][k][-1:]])
     return {"states": states,
@@ -165,7 +169,8 @@ def main(args: Args) -> None:
     episode = episodes[args.episode]
     layout, goal = common.layout_array(episode[0]), episode[2]
     prior, px = common.cached_prior(layout, goal), args.tile_pixels
-    runs = [play(checkpoints.policy_from_entry(c["policy"]), episodes, reset_seed, args.episode)
+    runs = [play(checkpoints.policy_from_entry(c["policy"]), episodes, reset_seed, args.episode,
+                 args.protocol)
             for c in loaded]
     trails = [trail_pixels(run["states"], px) for run in runs]
     last = max(run["length"] for run in runs)

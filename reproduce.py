@@ -8,6 +8,8 @@ not done starts with --overwrite, replacing what a failed attempt left. Finished
 runs made under other physics (their recorded world) are refused before anything runs.
 Jobs run in local processes (`--workers`), or on a Dask cluster (`--dask ADDRESS`,
 `pip install -e ".[cluster]"`; the results folder must then be on a filesystem the workers share).
+Every evaluation runs both protocols (evaluation.PROTOCOLS); table1.md holds one Table 1 per
+protocol, the headline ("sampled") first, each with its fidelity figures and verdicts.
 
     python reproduce.py --preset quick            # all rows, 1 seed, short runs (~13 min, 2 cores)
     python reproduce.py --preset paper            # 10 seeds, the paper's iteration counts
@@ -31,6 +33,7 @@ import numpy as np
 import checkpoints
 import cli
 import common
+from evaluation import PROTOCOLS
 
 ROOT = os.path.dirname(os.path.abspath(__file__))
 DATASETS = ("optimal", "mediocre")
@@ -74,6 +77,9 @@ class Args:
     """run the jobs on this Dask scheduler address instead ("local": an in-process cluster)"""
     table_only: bool = False
     """only rebuild the tables and plots from the finished runs"""
+    mlp_input: Literal["relative", "paper"] = "relative"
+    """the MLP input of every row (the training scripts' --mlp-input); finished runs of the
+    other form are refused"""
     extra: str = ""
     """extra arguments for every training job, one string (e.g. --extra="--batch-size 32")"""
 
@@ -105,8 +111,8 @@ def build_jobs(args: Args) -> list[Job]:
                 n = iterations[kind]
                 command += ["--dataset", path, "--seed", str(seed), "--iterations", str(n),
                             "--eval-every", str(max(1, n // eval_divisor)),
-                            "--eval-episodes", str(eval_episodes), "--out", out, "--overwrite",
-                            *shlex.split(args.extra)]
+                            "--eval-episodes", str(eval_episodes), "--mlp-input", args.mlp_input,
+                            "--out", out, "--overwrite", *shlex.split(args.extra)]
                 jobs.append(Job(f"{name}-{dataset}-s{seed}", command,
                                 os.path.join(out, "results.json"),
                                 [f"data-{dataset}"] + ([f"{needs}-{dataset}-s{seed}"] if needs else [])))
@@ -116,10 +122,11 @@ def build_jobs(args: Args) -> list[Job]:
     return jobs
 
 
-def other_physics(job: Job) -> str | None:
+def not_reusable(job: Job, mlp_input: str = "relative") -> str | None:
     """Why a finished job's file must not be reused (None: it may): the dataset's `meta` records
-    other physics than the world's now (only `meta` is read: a full load_dataset is slow), or the
-    run's checkpoint.pt does not load (checkpoints.load_checkpoint: other physics, unreadable)."""
+    other physics than the world's now (only `meta` is read: a full load_dataset is slow), the
+    run's checkpoint.pt does not load (checkpoints.load_checkpoint: other physics, unreadable),
+    or the run was trained with another --mlp-input."""
     if job.done_file.endswith(".npz"):
         with np.load(job.done_file) as data:
             recorded = json.loads(str(data["meta"])).get("physics") if "meta" in data else None
@@ -128,7 +135,9 @@ def other_physics(job: Job) -> str | None:
     path = os.path.join(os.path.dirname(job.done_file), "checkpoint.pt")
     try:
         if os.path.exists(path):
-            checkpoints.load_checkpoint(path)
+            form = checkpoints.load_checkpoint(path)["args"].get("mlp_input", "relative")
+            if form != mlp_input:
+                return f"{path}: trained with --mlp-input {form}, this table has {mlp_input}"
     except ValueError as error:
         return str(error)
     return None
@@ -187,8 +196,9 @@ def mean_se(values) -> tuple[float, float]:
     return float(values.mean()), float(se)
 
 
-def aggregate(runs_dir: str) -> dict:
-    """{(row, dataset): {"best"|"last": {setting: (mean, se)}, "seeds": n, "curves": [...]}}"""
+def aggregate(runs_dir: str, protocol: str = PROTOCOLS[0]) -> dict:
+    """{(row, dataset): {"best"|"last": {setting: (mean, se)}, "seeds": n, "curves": [...]}}
+    under evaluation `protocol`; a curve is [{"iteration": i, setting: success}, ...]."""
     table = {}
     for row, (name, *_rest) in ROWS.items():
         for dataset in DATASETS:
@@ -199,9 +209,11 @@ def aggregate(runs_dir: str) -> dict:
                     results.append(json.load(open(path)))
             if results:
                 table[row, dataset] = {
-                    kind: {s: mean_se([r[kind][s] for r in results]) for s in SETTINGS}
+                    kind: {s: mean_se([r[protocol][kind][s] for r in results]) for s in SETTINGS}
                     for kind in ("best", "last")} | {
-                    "seeds": len(results), "curves": [r["curve"] for r in results],
+                    "seeds": len(results),
+                    "curves": [[{"iteration": p["iteration"], **p[protocol]} for p in r["curve"]]
+                               for r in results],
                     "wall_time_s": sum(r["wall_time_s"] for r in results)}
     return table
 
@@ -255,27 +267,14 @@ def fidelity(table, paper) -> dict:
             "orderings": float(np.mean(same_order)) if same_order else float("nan")}
 
 
-def write_report(args: Args, seconds: float) -> str:
-    table = aggregate(os.path.join(args.results, "runs"))
-    paper = json.load(open(os.path.join(ROOT, "paper_table1.json")))["rows"]
-    seeds = sorted({v["seeds"] for v in table.values()}) or [0]
+def protocol_section(table, paper, protocol: str) -> list[str]:
+    """The Table 1 of one evaluation protocol: best and last policies, fidelity, verdicts."""
     header = ("| row | " + " | ".join(f"{d} {s[-1]}" for d in DATASETS for s in SETTINGS) + " |\n"
               + "|---" * 7 + "|\n")
-    command = ("python reproduce.py --table-only (tables rebuilt from the finished runs)"
-               if args.table_only else f"python reproduce.py --preset {args.preset}"
-               + (f" --seeds {args.seeds}" if args.seeds else ""))
-    run_minutes = sum(v["wall_time_s"] for v in table.values()) / 60
-    text = [f"# Table 1, reproduced\n\nCommand: `{command}`; {'/'.join(map(str, seeds))} "
-            f"seed{'s' if seeds != [1] else ''} per row; wall time of this invocation "
-            f"{seconds / 60:.1f} min, sum of the training runs' wall times {run_minutes:.1f} min; "
-            f"machine: {os.cpu_count()} CPU cores, no GPU used. Cells: mean +- standard error "
-            f"over seeds of the success rate (12 layouts x --eval-episodes per setting and seed: "
-            f"120 for the paper preset, 60 for quick); "
-            f"[the paper's value]. A run's best policy is its evaluation with the highest "
-            f"setting-1 success (ties to the later one), with all three settings of that one "
-            f"evaluation; its last policy is its final evaluation.\n"]
+    headline = " (the headline)" if protocol == PROTOCOLS[0] else ""
+    text = [f"\n## Protocol \"{protocol}\"{headline}\n"]
     for kind in ("best", "last"):
-        text.append(f"\n## {kind.capitalize()} policies\n\n{header}")
+        text.append(f"\n### {kind.capitalize()} policies ({protocol})\n\n{header}")
         for row in ROWS:
             cells = []
             for d, dataset in enumerate(DATASETS):
@@ -286,7 +285,7 @@ def write_report(args: Args, seconds: float) -> str:
                     cells.append(f"{mine} [{pm:.3f} +- {ps:.3f}]" if kind == "best" else mine)
             text.append(f"| {row} | " + " | ".join(cells) + " |\n")
     figures = fidelity(table, paper)
-    text.append(f"\n## Fidelity to the paper (best policies' means)\n\n"
+    text.append(f"\n### Fidelity to the paper ({protocol}, best policies' means)\n\n"
                 f"- cells within 0.10 of the paper's value: {figures['within_0.10']}/"
                 f"{figures['cells']}\n"
                 f"- mean absolute deviation from the paper: "
@@ -294,17 +293,50 @@ def write_report(args: Args, seconds: float) -> str:
                 f"- row orderings as in the paper: {figures['orderings']:.2f} (of "
                 f"{figures['pairs']} pairs of rows whose paper values differ by more than 0.05, "
                 f"within a column)\n")
-    text.append("\n## Hypotheses (best policies; 'holds' = difference > 2 standard errors)\n\n")
+    text.append(f"\n### Hypotheses ({protocol}, best policies; 'holds' = difference > 2 "
+                f"standard errors)\n\n")
     text += [f"- {line}\n" if not line.startswith("H.") else f"\n{line}\n\n" for line in verdicts(table)]
-    text.append("\nPlots: `table1.png` (best policies), `curves.png` (success vs iteration).\n")
+    return text
+
+
+def write_report(args: Args, seconds: float) -> str:
+    runs = os.path.join(args.results, "runs")
+    tables = {protocol: aggregate(runs, protocol) for protocol in PROTOCOLS}
+    table = tables[PROTOCOLS[0]]
+    paper = json.load(open(os.path.join(ROOT, "paper_table1.json")))["rows"]
+    seeds = sorted({v["seeds"] for v in table.values()}) or [0]
+    command = ("python reproduce.py --table-only (tables rebuilt from the finished runs)"
+               if args.table_only else f"python reproduce.py --preset {args.preset}"
+               + (f" --seeds {args.seeds}" if args.seeds else "")
+               + (f" --mlp-input {args.mlp_input}" if args.mlp_input != "relative" else ""))
+    run_minutes = sum(v["wall_time_s"] for v in table.values()) / 60
+    text = [f"# Table 1, reproduced\n\nCommand: `{command}`; {'/'.join(map(str, seeds))} "
+            f"seed{'s' if seeds != [1] else ''} per row; MLP input: {args.mlp_input}; wall time "
+            f"of this invocation {seconds / 60:.1f} min, sum of the training runs' wall times "
+            f"{run_minutes:.1f} min; machine: {os.cpu_count()} CPU cores, no GPU used. Cells: "
+            f"mean +- standard error over seeds of the success rate (12 layouts x "
+            f"--eval-episodes per setting and seed: 120 for the paper preset, 60 for quick); "
+            f"[the paper's value]. A run's best policy is its evaluation with the highest "
+            f"setting-1 success (ties to the later one), with all three settings of that one "
+            f"evaluation; its last policy is its final evaluation. Two evaluation protocols, "
+            f"each with its own best policy: \"sampled\" (the headline), the Gaussian policies' "
+            f"actions sampled from the learned Gaussian; \"mean\", their means. The HL acts by "
+            f"its argmax and TD3+BC's actor is deterministic under both.\n"]
+    for protocol in PROTOCOLS:
+        text += protocol_section(tables[protocol], paper, protocol)
+    text.append(f"\nPlots: `table1.png` and `curves.png` ({PROTOCOLS[0]}: best policies, success "
+                "vs iteration), " + ", ".join(f"`table1_{p}.png`, `curves_{p}.png`"
+                                             for p in PROTOCOLS[1:]) + f" ({', '.join(PROTOCOLS[1:])}).\n")
     report = "".join(text)
     with open(os.path.join(args.results, "table1.md"), "w") as f:
         f.write(report)
-    plot(table, paper, args.results)
+    for protocol in PROTOCOLS:
+        suffix = "" if protocol == PROTOCOLS[0] else f"_{protocol}"
+        plot(tables[protocol], paper, args.results, suffix, protocol)
     return report
 
 
-def plot(table, paper, results_dir) -> None:
+def plot(table, paper, results_dir, suffix: str = "", protocol: str = PROTOCOLS[0]) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -321,9 +353,9 @@ def plot(table, paper, results_dir) -> None:
             ax.set_xticks(x, rows, rotation=45, ha="right", fontsize=8)
             ax.set_title(f"{dataset}, setting {s + 1}")
     fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="upper center", ncol=2)
-    axes[0, 0].set_ylabel("success rate (best policy)")
+    axes[0, 0].set_ylabel(f"success rate (best policy, {protocol})")
     fig.tight_layout(rect=(0, 0, 1, 0.95))
-    fig.savefig(os.path.join(results_dir, "table1.png"), dpi=100)
+    fig.savefig(os.path.join(results_dir, f"table1{suffix}.png"), dpi=100)
     fig, axes = plt.subplots(2, 3, figsize=(15, 8), sharey=True)
     for (row, dataset), entry in table.items():
         d = DATASETS.index(dataset)
@@ -332,11 +364,11 @@ def plot(table, paper, results_dir) -> None:
             steps = [p["iteration"] for p in curves[0]]
             values = np.mean([[p[setting] for p in c[:len(steps)]] for c in curves], axis=0)
             axes[d, s].plot(steps, values, marker="o", label=row)
-            axes[d, s].set_title(f"{dataset}, setting {s + 1}")
+            axes[d, s].set_title(f"{dataset}, setting {s + 1} ({protocol})")
     axes[0, 0].legend(fontsize=7)
     axes[1, 1].set_xlabel("iteration")
     fig.tight_layout()
-    fig.savefig(os.path.join(results_dir, "curves.png"), dpi=100)
+    fig.savefig(os.path.join(results_dir, f"curves{suffix}.png"), dpi=100)
     plt.close("all")
 
 
@@ -353,7 +385,7 @@ def main(args: Args) -> None:
         cli.check_writable(args.data_dir, "--data-dir", folder=True)
         jobs = build_jobs(args)
         stale = [why for job in jobs
-                 if os.path.exists(job.done_file) and (why := other_physics(job))]
+                 if os.path.exists(job.done_file) and (why := not_reusable(job, args.mlp_input))]
         if stale:
             cli.exit_with_error(f"{stale[0]} ({len(stale)} finished files so): they cannot be "
                                 "reused; give a fresh --results (and --data-dir)")

@@ -25,7 +25,6 @@ import checkpoints
 import cli
 import common
 import dataset_io
-import evaluation
 import harness
 import networks
 
@@ -60,7 +59,7 @@ class Critic(nn.Module):
         super().__init__()
         self.register_buffer("feature_mean", feature_mean)
         self.register_buffer("feature_std", feature_std)
-        self.q1, self.q2 = (networks.mlp(common.FEATURE_DIM + 2, 1) for _ in range(2))
+        self.q1, self.q2 = (networks.mlp(len(feature_mean) + 2, 1) for _ in range(2))
 
     def forward(self, features, actions):
         x = torch.cat([(features - self.feature_mean) / self.feature_std, actions], dim=1)
@@ -72,7 +71,7 @@ class TD3BC:
 
     def __init__(self, args: Args, feature_mean: torch.Tensor, feature_std: torch.Tensor):
         self.args = args
-        self.actor = networks.DeterministicMLP().to(feature_mean.device)
+        self.actor = networks.DeterministicMLP(mlp_input=args.mlp_input).to(feature_mean.device)
         self.actor.feature_mean.copy_(feature_mean)
         self.actor.feature_std.copy_(feature_std)
         self.critic = Critic(feature_mean, feature_std).to(feature_mean.device)
@@ -117,14 +116,13 @@ def main(args: Args) -> None:
     device = harness.train_device(args)
     data = dataset_io.load_dataset_or_exit(args.dataset)
     maps = common.dataset_maps(data)
-    features = common.ll_features(data["observations"], data["goals"], maps, data["episode_ids"])
-    next_features = common.ll_features(data["next_observations"], data["goals"], maps,
-                                       data["episode_ids"])
+    features, next_features = (
+        common.mlp_input(args.mlp_input, data[key], data["goals"], maps, data["episode_ids"])
+        for key in ("observations", "next_observations"))
     tensors = {k: torch.as_tensor(v, device=device) for k, v in {
         "features": features, "next_features": next_features, "actions": data["actions"],
         "rewards": data["rewards"], "not_dones": 1.0 - data["terminals"].astype(np.float32)}.items()}
-    agent = TD3BC(args, torch.as_tensor(features.mean(axis=0), device=device),
-                  torch.as_tensor(features.std(axis=0) + 1e-3, device=device))
+    agent = TD3BC(args, *(s.to(device) for s in networks.input_statistics(features)))
     rng = np.random.default_rng(args.seed)
 
     for iteration in trange(1, args.iterations + 1, desc=run.algorithm, mininterval=2):
@@ -133,8 +131,7 @@ def main(args: Args) -> None:
         if iteration % 100 == 0:
             run.log(iteration, {k: v.item() for k, v in losses.items()})
         if iteration % args.eval_every == 0 or iteration == args.iterations:
-            run.evaluate(iteration, evaluation.FlatPolicy(agent.actor.eval()))
-            agent.actor.train()
+            run.evaluate(iteration, checkpoints.flat_entry(agent.actor))
     run.finish(checkpoints.flat_entry(agent.actor))
 
 

@@ -67,7 +67,7 @@ def evaluate_hl(policy_entry: dict, episodes_per_layout: int, seed: int, hl: str
     if hl in ("prior", "tie-break"):
         choose = (evaluation.PriorFollowingHL(0.0, seed) if hl == "prior"
                   else velocity_tie_break_hl)
-        policy = evaluation.HierarchicalPolicy(choose, policy.low_level)
+        policy = evaluation.HierarchicalPolicy(choose, policy.low_level, mlp_input=policy.mlp_input)
     episodes = evaluation.evaluation_episodes(1, episodes_per_layout, seed)
     return evaluation.evaluate(policy, episodes, seed)
 

@@ -47,6 +47,8 @@ class Args:
     """setting-1 episodes per layout (12 layouts), as Table 1's evaluation"""
     seed: int = 0
     """the training run's --seed: its Table 1 evaluation episodes and reset seeds are used"""
+    protocol: Literal["sampled", "mean"] = "sampled"
+    """the evaluation protocol (evaluation.PROTOCOLS) of both evaluations"""
     out: str | None = None
     """also write the figures as JSON here"""
 
@@ -69,7 +71,8 @@ def map_only_hl(policy: evaluation.Policy) -> evaluation.Policy:
         z[:, 2:] = 0.0
         return choose_options(z)
 
-    return evaluation.HierarchicalPolicy(choose_from_map, policy.low_level, policy.horizon)
+    return evaluation.HierarchicalPolicy(choose_from_map, policy.low_level, policy.horizon,
+                                         policy.mlp_input)
 
 
 def main(args: Args) -> None:
@@ -85,8 +88,9 @@ def main(args: Args) -> None:
             ablated, ablated_episodes = policy, empty_maze_episodes(episodes)
         else:
             ablated, ablated_episodes = map_only_hl(policy), episodes
-        as_in_table = evaluation.evaluate(policy, episodes, reset_seed)["success_rate"]
-        without = evaluation.evaluate(ablated, ablated_episodes, reset_seed)["success_rate"]
+        as_in_table, without = (
+            evaluation.evaluate(p, e, reset_seed, args.protocol)["success_rate"]
+            for p, e in ((policy, episodes), (ablated, ablated_episodes)))
         figures.append({"checkpoint": path, "algorithm": checkpoint["algorithm"],
                         "setting_1": as_in_table, args.test: without})
         print(f"{path} ({checkpoint['algorithm']}): setting 1 {as_in_table:.3f}, "
@@ -94,7 +98,7 @@ def main(args: Args) -> None:
     if args.out:
         with open(args.out, "w") as f:
             json.dump({"test": args.test, "eval_episodes": args.eval_episodes, "seed": args.seed,
-                       "results": figures}, f, indent=2)
+                       "protocol": args.protocol, "results": figures}, f, indent=2)
 
 
 if __name__ == "__main__":

@@ -147,7 +147,7 @@ def test_squashed_gaussian_density_matches_torch_distributions():
     expected = dist.log_prob(actions.clamp(-1 + 1e-6, 1 - 1e-6)).sum(-1)
     assert (actions.abs() < 1).all()
     assert torch.allclose(log_prob, expected, atol=1e-2)
-    assert torch.allclose(net.mean_action(features), torch.tanh(mean))
+    assert torch.allclose(net.action(features), torch.tanh(mean))
 
 
 def test_untrained_default_vrn_does_not_follow_the_prior():

@@ -96,9 +96,12 @@ def _check_run(out, algorithm):
     results = json.load(open(os.path.join(out, "results.json")))
     assert results["algorithm"] == algorithm
     assert [p["iteration"] for p in results["curve"]] == [15, 30]
-    for key in ("best", "last"):
-        assert set(results[key]) == {"setting_1", "setting_2", "setting_3"}
-        assert all(0.0 <= v <= 1.0 for v in results[key].values())
+    for protocol in evaluation.PROTOCOLS:
+        for key in ("best", "last"):
+            assert set(results[protocol][key]) == {"setting_1", "setting_2", "setting_3"}
+            assert all(0.0 <= v <= 1.0 for v in results[protocol][key].values())
+        best = checkpoints.load_checkpoint(os.path.join(out, f"best_{protocol}.pt"))
+        assert best["iteration"] == results[protocol]["best_iteration"] in (15, 30)
     policy = checkpoints.load_policy(os.path.join(out, "checkpoint.pt"))
     episodes = evaluation.evaluation_episodes(3, 1, seed=0)[:2]
     outcome = evaluation.evaluate(policy, episodes, seed=0)
@@ -126,7 +129,11 @@ def test_script_trains_saves_and_reloads(tiny_dataset, tmp_path, script, extra, 
     capsys.readouterr()
     run_main(script, "--eval-only", "--checkpoint", f"{out}/checkpoint.pt", "--eval-episodes", "1")
     rates = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["success_rate"]
-    assert set(rates) == {"1", "2", "3"}
+    results = json.load(open(os.path.join(out, "results.json")))
+    assert rates == {protocol: results[protocol]["last"] for protocol in evaluation.PROTOCOLS}
+    if algorithm == "td3_bc":  # a deterministic actor acts alike under both protocols
+        assert results["curve"] and all(point["sampled"] == point["mean"]
+                                        for point in results["curve"])
 
 
 def test_wrong_or_corrupted_checkpoint_is_a_one_line_error(tmp_path):

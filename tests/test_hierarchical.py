@@ -284,7 +284,9 @@ def test_checkpoint_and_results(runs, algorithm):
     with open(f"{runs[algorithm]}/results.json") as f:
         results = json.load(f)
     assert results["algorithm"] == algorithm and results["curve"][-1]["iteration"] == 20
-    assert set(results["best"]) == set(results["last"]) == {"setting_1", "setting_2", "setting_3"}
+    for protocol in evaluation.PROTOCOLS:
+        assert set(results[protocol]["best"]) == set(results[protocol]["last"]) == \
+            {"setting_1", "setting_2", "setting_3"}
 
 
 def test_stage1_init_starts_from_hhim_and_reports_option_recovery(runs):
@@ -339,15 +341,21 @@ def test_reloaded_policy_acts(runs):
                                               ("horible_stage1.py", "stage1_init"),
                                               ("horible_stage2.py", "horible_vrn"),
                                               ("hbcq.py", "hbcq")])
-def test_eval_only_reproduces_the_final_evaluation(runs, script, algorithm, capsys):
-    """Reload and act: --eval-only gives the success rates of the training run's last evaluation."""
-    path = f"{runs[algorithm]}/checkpoint.pt"
-    capsys.readouterr()
-    run_main(script, "--eval-only", "--checkpoint", path, "--eval-episodes", "1")
-    rates = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["success_rate"]
+def test_eval_only_reproduces_the_final_and_best_evaluations(runs, script, algorithm, capsys):
+    """Reload and act: --eval-only of checkpoint.pt gives the success rates of the training run's
+    last evaluation under both protocols, and that of best_PROTOCOL.pt its best one."""
     with open(f"{runs[algorithm]}/results.json") as f:
-        last = json.load(f)["last"]
-    assert {int(s): r for s, r in rates.items()} == {s: last[f"setting_{s}"] for s in (1, 2, 3)}
+        results = json.load(f)
+    for name in ("checkpoint", *(f"best_{protocol}" for protocol in evaluation.PROTOCOLS)):
+        capsys.readouterr()
+        run_main(script, "--eval-only", "--checkpoint", f"{runs[algorithm]}/{name}.pt",
+                 "--eval-episodes", "1")
+        rates = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["success_rate"]
+        if name == "checkpoint":
+            assert rates == {protocol: results[protocol]["last"] for protocol in evaluation.PROTOCOLS}
+        else:
+            protocol = name.removeprefix("best_")
+            assert rates[protocol] == results[protocol]["best"]
 
 
 @pytest.fixture(scope="session")

@@ -13,6 +13,7 @@ import checkpoints
 import cli
 import common
 import harness
+import networks
 import reproduce
 
 
@@ -92,12 +93,16 @@ def test_mean_and_standard_error_against_a_hand_computation():
 
 
 def _fake_run(runs, name, dataset, seed, best, last):
+    """A finished run's results.json: `best` and `last` under the sampled protocol, half of
+    them under the mean protocol."""
     folder = runs / f"{name}-{dataset}-s{seed}"
     folder.mkdir(parents=True)
     settings = ("setting_1", "setting_2", "setting_3")
-    json.dump({"best": dict(zip(settings, best)), "last": dict(zip(settings, last)),
-               "curve": [{"iteration": 10, **dict(zip(settings, last))}], "wall_time_s": 60.0},
-              open(folder / "results.json", "w"))
+    halved = {"sampled": 1.0, "mean": 0.5}
+    protocols = {p: {"best": {s: v * f for s, v in zip(settings, best)},
+                     "last": {s: v * f for s, v in zip(settings, last)}} for p, f in halved.items()}
+    json.dump({**protocols, "curve": [{"iteration": 10, **{p: protocols[p]["last"] for p in halved}}],
+               "wall_time_s": 60.0}, open(folder / "results.json", "w"))
 
 
 def test_table_and_verdicts_are_computed_from_the_runs(tmp_path):
@@ -110,6 +115,11 @@ def test_table_and_verdicts_are_computed_from_the_runs(tmp_path):
     assert table["BC VRN", "optimal"]["seeds"] == 2
     assert table["BC VRN", "optimal"]["best"]["setting_3"] == pytest.approx((0.85, 0.05))
     assert table["BC VRN", "optimal"]["last"]["setting_1"] == pytest.approx((0.75, 0.05))
+    assert table["BC VRN", "optimal"]["curves"] == [[{"iteration": 10, **{s: pytest.approx(v)
+                                                      for s in reproduce.SETTINGS}}]
+                                                    for v in (0.8, 0.7)]
+    mean = reproduce.aggregate(str(runs), "mean")
+    assert mean["BC VRN", "optimal"]["best"]["setting_3"] == pytest.approx((0.425, 0.025))
     line = reproduce.compare(table, "BC VRN", "BC", "optimal", "setting_3")
     assert "+0.600 +- 0.071: holds" in line
     assert "missing runs" in reproduce.compare(table, "HHIM", "BC", "optimal", "setting_3")
@@ -127,9 +137,13 @@ def test_table_and_verdicts_are_computed_from_the_runs(tmp_path):
     assert "+0.100 +- 0.000, no spread over seeds: no verdict" in reproduce.compare(
         table, "Stage 1, w init", "HHIM", "optimal", "setting_3")
     report = reproduce.write_report(reproduce.Args(results=str(tmp_path), table_only=True), 1.0)
-    assert "| BC VRN | 0.850 +- 0.050 [0.984 +- 0.003]" in report
-    assert (tmp_path / "table1.md").exists() and (tmp_path / "table1.png").exists()
-    assert (tmp_path / "curves.png").exists()
+    sampled, mean = report.split('## Protocol "mean"')
+    assert '## Protocol "sampled" (the headline)' in sampled
+    assert "| BC VRN | 0.850 +- 0.050 [0.984 +- 0.003]" in sampled
+    assert "| BC VRN | 0.425 +- 0.025 [0.984 +- 0.003]" in mean
+    assert sampled.count("row orderings as in the paper") == mean.count("row orderings") == 1
+    for name in ("table1.md", "table1.png", "curves.png", "table1_mean.png", "curves_mean.png"):
+        assert (tmp_path / name).exists(), name
 
 
 def test_dask_local_cluster_runs_the_same_jobs(tmp_path):
@@ -169,7 +183,7 @@ def test_tiny_end_to_end_run(tmp_path, capsys):
     table = (results / "table1.md").read_text()
     for row in reproduce.ROWS:
         assert f"| {row} | " in table and f"| {row} | - " not in table
-        assert table.count(f"| {row} | ") == 2  # best and last policies
+        assert table.count(f"| {row} | ") == 4  # best and last policies of both protocols
     for row in reproduce.ROWS:  # the mediocre columns: the finished runs' 0.25
         best = next(line for line in table.splitlines() if line.startswith(f"| {row} | "))
         assert best.split(" | ")[4].startswith("0.250"), best
@@ -180,11 +194,14 @@ def test_tiny_end_to_end_run(tmp_path, capsys):
 
 
 def test_best_policy_is_one_evaluation_chosen_on_setting_1_ties_to_the_later():
-    curve = [{"iteration": 1, "setting_1": 0.5, "setting_2": 0.9, "setting_3": 0.9},
-             {"iteration": 2, "setting_1": 0.7, "setting_2": 0.1, "setting_3": 0.2},
-             {"iteration": 3, "setting_1": 0.7, "setting_2": 0.3, "setting_3": 0.4},
-             {"iteration": 4, "setting_1": 0.6, "setting_2": 1.0, "setting_3": 1.0}]
-    assert harness.best_evaluation(curve) == curve[2]  # not the per-column maxima (0.7, 1.0, 1.0)
+    sampled = [(0.5, 0.9, 0.9), (0.7, 0.1, 0.2), (0.7, 0.3, 0.4), (0.6, 1.0, 1.0)]
+    mean = [(0.1, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.5, 0.5), (0.1, 0.2, 0.2)]
+    curve = [{"iteration": i + 1, **{p: dict(zip(reproduce.SETTINGS, values[i]))
+                                     for p, values in (("sampled", sampled), ("mean", mean))}}
+             for i in range(4)]
+    # not the per-column maxima (0.7, 1.0, 1.0); each protocol has its own best
+    assert harness.best_evaluation(curve, "sampled") == curve[2]
+    assert harness.best_evaluation(curve, "mean") == curve[3]
 
 
 def test_fidelity_figures_against_a_hand_made_table():
@@ -238,5 +255,17 @@ def test_finished_files_made_in_another_world_are_refused(tmp_path, capsys):
     error = capsys.readouterr().err
     assert error.count("\n") == 1 and "(2 finished files so)" in error
     assert "optimal.npz: it was made under other physics: REVERSE_THRUST 0.15 (now 0.08)" in error
-    assert reproduce.other_physics(reproduce.Job("bc-optimal-s0", [], str(run / "results.json"))) \
+    assert reproduce.not_reusable(reproduce.Job("bc-optimal-s0", [], str(run / "results.json"))) \
         == f"{run / 'checkpoint.pt'}: it was made under other physics: REVERSE_THRUST 0.15 (now 0.08)"
+
+
+def test_finished_runs_of_the_other_mlp_input_are_refused(tmp_path, capsys):
+    run = tmp_path / "runs" / "bc-optimal-s0"
+    run.mkdir(parents=True)
+    (run / "results.json").write_text("{}")
+    checkpoints.save_checkpoint(str(run / "checkpoint.pt"), "bc", harness.TrainArgs(),
+                                checkpoints.flat_entry(networks.GaussianMLP()))
+    job = reproduce.Job("bc-optimal-s0", [], str(run / "results.json"))
+    assert reproduce.not_reusable(job, "relative") is None
+    assert reproduce.not_reusable(job, "paper") == \
+        f"{run / 'checkpoint.pt'}: trained with --mlp-input relative, this table has paper"

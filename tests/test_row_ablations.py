@@ -69,5 +69,6 @@ def test_the_script_pairs_table_1s_setting_1_evaluation(tmp_path, capsys):
         figures = json.load(f)["results"][0]
     table = harness.eval_policy_settings(checkpoints.load_policy(path),
                                          hhim.Args(seed=2, eval_episodes=1))
-    assert figures["setting_1"] == table[1] and 0.0 <= figures["map-only-hl"] <= 1.0
+    assert figures["setting_1"] == table["sampled"]["setting_1"]  # the default protocol
+    assert 0.0 <= figures["map-only-hl"] <= 1.0
     assert "map-only-hl" in capsys.readouterr().out

@@ -124,4 +124,4 @@ def test_the_figures_are_those_of_the_code_before_the_split(runs, script):
         [point["iteration"] for point in recorded["curve"]]
     for point, expected in zip(got["curve"], recorded["curve"]):
         for setting in ("setting_1", "setting_2", "setting_3"):
-            assert point[setting] == pytest.approx(expected[setting], abs=1 / 12 + 1e-9)
+            assert point["mean"][setting] == pytest.approx(expected[setting], abs=1 / 12 + 1e-9)
