@@ -131,6 +131,12 @@ def test_script_trains_saves_and_reloads(tiny_dataset, tmp_path, script, extra, 
     rates = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["success_rate"]
     results = json.load(open(os.path.join(out, "results.json")))
     assert rates == {protocol: results[protocol]["last"] for protocol in evaluation.PROTOCOLS}
+    if algorithm == "bc":  # the best checkpoint is the policy of the best evaluation
+        capsys.readouterr()
+        run_main(script, "--eval-only", "--checkpoint", f"{out}/best_sampled.pt",
+                 "--eval-episodes", "1")
+        rates = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["success_rate"]
+        assert rates["sampled"] == results["sampled"]["best"]
     if algorithm == "td3_bc":  # a deterministic actor acts alike under both protocols
         assert results["curve"] and all(point["sampled"] == point["mean"]
                                         for point in results["curve"])

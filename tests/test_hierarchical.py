@@ -341,21 +341,22 @@ def test_reloaded_policy_acts(runs):
                                               ("horible_stage1.py", "stage1_init"),
                                               ("horible_stage2.py", "horible_vrn"),
                                               ("hbcq.py", "hbcq")])
-def test_eval_only_reproduces_the_final_and_best_evaluations(runs, script, algorithm, capsys):
-    """Reload and act: --eval-only of checkpoint.pt gives the success rates of the training run's
-    last evaluation under both protocols, and that of best_PROTOCOL.pt its best one."""
+def test_eval_only_reproduces_the_final_evaluation(runs, script, algorithm, capsys):
+    """Reload and act: --eval-only gives the success rates of the training run's last evaluation
+    under both protocols. With one evaluation, each protocol's best checkpoint is that policy."""
+    path = f"{runs[algorithm]}/checkpoint.pt"
+    capsys.readouterr()
+    run_main(script, "--eval-only", "--checkpoint", path, "--eval-episodes", "1")
+    rates = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["success_rate"]
     with open(f"{runs[algorithm]}/results.json") as f:
         results = json.load(f)
-    for name in ("checkpoint", *(f"best_{protocol}" for protocol in evaluation.PROTOCOLS)):
-        capsys.readouterr()
-        run_main(script, "--eval-only", "--checkpoint", f"{runs[algorithm]}/{name}.pt",
-                 "--eval-episodes", "1")
-        rates = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["success_rate"]
-        if name == "checkpoint":
-            assert rates == {protocol: results[protocol]["last"] for protocol in evaluation.PROTOCOLS}
-        else:
-            protocol = name.removeprefix("best_")
-            assert rates[protocol] == results[protocol]["best"]
+    assert rates == {protocol: results[protocol]["last"] for protocol in evaluation.PROTOCOLS}
+    last = _checkpoint(runs[algorithm])["policy"]
+    for protocol in evaluation.PROTOCOLS:
+        best = checkpoints.load_checkpoint(f"{runs[algorithm]}/best_{protocol}.pt")
+        assert best["iteration"] == results[protocol]["best_iteration"] == 20
+        for level in ("hl", "ll"):
+            assert torch.equal(_weights(best["policy"][level]), _weights(last[level]))
 
 
 @pytest.fixture(scope="session")
