@@ -16,7 +16,7 @@ Measures, in one process and on the same model:
       setting-1 pair: 300 episodes), also per 1k transitions;
   (e) the time of one three-setting evaluation (`evaluation.evaluate_settings`, 10 episodes per
       layout: 360 episodes) of the committed optimal collector and of an untrained (failing)
-      hierarchical policy;
+      hierarchical policy, under each protocol (a training run's evaluation runs both);
   (f) the compute bound of every training loop (bc.py --arch mlp / vrn, td3_bc.py, hhim.py,
       horible_stage1.py, horible_stage2.py, hbcq.py, and train_collector.py's SAC and DQN
       updates), one iteration as the script runs it, on the dataset when it exists (else a
@@ -35,6 +35,7 @@ Measures, in one process and on the same model:
 from __future__ import annotations
 
 import copy
+import itertools
 import json
 import os
 import platform
@@ -193,14 +194,15 @@ def bench_evaluate(seed: int) -> dict:
                                                           networks.GaussianMLP().eval())}
     result = {}
     for name, policy in policies.items():
-        start = time.perf_counter()
-        outcome = evaluation.evaluate_settings(policy, 10, seed)
-        seconds = time.perf_counter() - start
-        steps = sum(sum(r["lengths"]) for r in outcome.values())
-        result[f"evaluate_{name}"] = {
-            "episodes": sum(len(r["successes"]) for r in outcome.values()), "env_steps": steps,
-            "seconds": seconds, "env_steps_per_s": steps / seconds,
-            "success_rates": {s: r["success_rate"] for s, r in outcome.items()}}
+        for protocol in evaluation.PROTOCOLS:
+            start = time.perf_counter()
+            outcome = evaluation.evaluate_settings(policy, 10, seed, protocol)
+            seconds = time.perf_counter() - start
+            steps = sum(sum(r["lengths"]) for r in outcome.values())
+            result[f"evaluate_{name}_{protocol}"] = {
+                "episodes": sum(len(r["successes"]) for r in outcome.values()), "env_steps": steps,
+                "seconds": seconds, "env_steps_per_s": steps / seconds,
+                "success_rates": {s: r["success_rate"] for s, r in outcome.items()}}
     return result
 
 
@@ -406,11 +408,13 @@ JOB_LOOPS = {"hhim_init": "hhim", "bc": "bc", "bc_vrn": "bc_vrn", "td3_bc": "td3
 def paper_estimates(figures: dict, cores: int) -> dict:
     """(h) Minutes of each job of one seed and dataset of `reproduce.py --preset paper`: its
     iterations at the loop's rate of (f), plus its evaluations at (e)'s expert cost (low) and
-    failing-policy cost (high); and the preset's seeds x 2 datasets over `cores` workers."""
+    failing-policy cost (high), each under both protocols; and the preset's seeds x 2 datasets
+    over `cores` workers."""
     import reproduce
     seeds, iterations, evaluations, _ = reproduce.PRESETS["paper"]
     kinds = {"hhim_init": "init", **{name: kind for name, _, kind, _ in reproduce.ROWS.values()}}
-    evaluation_s = [figures[f"evaluate_{p}"]["seconds"] for p in ("expert", "failing")]
+    evaluation_s = [sum(figures[f"evaluate_{name}_{protocol}"]["seconds"]
+                        for protocol in evaluation.PROTOCOLS) for name in ("expert", "failing")]
     jobs = {}
     for job, loop in JOB_LOOPS.items():
         train_min = iterations[kinds[job]] / figures["loops"][loop]["iterations_per_s"] / 60
@@ -499,9 +503,9 @@ def main(args: Args) -> dict:
              f"{figures['collect_s']:.1f} s, {figures['collect_s_per_1k_transitions']:.3f} s/1k "
              f"transitions, success {figures['collect_success_rate']:.3f}"),
         ]
-        for name in ("expert", "failing"):
-            e = figures[f"evaluate_{name}"]
-            rows.append((f"(e) evaluate_settings, {name}: {e['episodes']} episodes "
+        for name, protocol in itertools.product(("expert", "failing"), evaluation.PROTOCOLS):
+            e = figures[f"evaluate_{name}_{protocol}"]
+            rows.append((f"(e) evaluate_settings, {name}, {protocol}: {e['episodes']} episodes "
                          f"({e['env_steps']} steps)",
                          f"{e['seconds']:.1f} s, {e['env_steps_per_s']:,.0f} env steps/s, "
                          "success " + " ".join(f"s{s}={r:.3f}"

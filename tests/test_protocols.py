@@ -3,6 +3,9 @@ paper): the sampled actions against a hand-made Gaussian, repeatable under a see
 against a hand computation, its normalisation stored and restored; a chain of runs kept to one
 form."""
 
+import os
+import sys
+
 import numpy as np
 import pytest
 import torch
@@ -13,7 +16,10 @@ import dataset_io
 import evaluation
 import harness
 import networks
-from conftest import main_exit, run_main
+import reproduce
+from conftest import ROOT, main_exit, run_main
+
+sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
 
 TINY = ["--iterations", "4", "--eval-every", "4", "--eval-episodes", "1", "--batch-size", "16"]
 MEAN, STD = np.array([0.3, -0.2], dtype=np.float32), np.array([0.1, 0.05], dtype=np.float32)
@@ -164,3 +170,26 @@ def test_a_chain_of_runs_keeps_one_mlp_input(tiny_dataset, tmp_path, capsys):
     stage1 = checkpoints.load_checkpoint(str(tmp_path / "z" / "checkpoint.pt"))
     assert stage1["policy"]["ll"]["spec"]["mlp_input"] == "paper"
     assert stage1["args"]["mlp_input"] == "paper"
+
+
+def test_compare_inputs_applies_the_default_form_rule(tmp_path, capsys):
+    import compare_inputs
+    from test_reproduce import _fake_run
+    for form, bc in (("relative", 0.8), ("paper", 0.75)):
+        for name, _, _, _ in reproduce.ROWS.values():
+            for dataset in reproduce.DATASETS:
+                value = bc if name == "bc" and dataset == "optimal" else 0.5
+                _fake_run(tmp_path / form / "runs", name, dataset, 0, [value] * 3, [value] * 3)
+    args = compare_inputs.Args(relative=str(tmp_path / "relative"), paper=str(tmp_path / "paper"),
+                               out=str(tmp_path / "pilot.md"))
+    compare_inputs.main(args)
+    report = (tmp_path / "pilot.md").read_text()
+    assert "| BC | optimal | 0.800 / 0.800 / 0.800 | 0.750 / 0.750 / 0.750 | -0.050 |" in report
+    assert report.count("| BC | optimal |") == 2  # once per protocol
+    assert "largest setting-1 loss of the paper form is -0.050 (BC, optimal)" in report
+    assert report.rstrip().endswith("no row loses more than 0.10: it does.")
+    (tmp_path / "paper" / "runs" / "hbcq-mediocre-s0" / "results.json").unlink()
+    _fake_run(tmp_path / "paper" / "runs", "hbcq", "mediocre", 1, [0.3] * 3, [0.3] * 3)
+    compare_inputs.main(args)
+    assert "is -0.200 (HBCQ, mediocre)" in capsys.readouterr().out
+    assert (tmp_path / "pilot.md").read_text().rstrip().endswith("the relative form stays.")
