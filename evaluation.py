@@ -26,7 +26,8 @@ from networks import (BCQ_THRESHOLD, VRN, GaussianMLP, Network, bcq_allowed, con
 # ----------------------------------------------------------------------------------------------
 
 
-PROTOCOLS = ("sampled", "mean")  # how Gaussian policies act in an evaluation; the first is the headline
+# how the Gaussian policies act in an evaluation; the first is the headline
+PROTOCOLS = ("sampled", "mean")
 NOISE_STREAM = 7  # the sampled protocol's noise: np.random.default_rng([reset seed, NOISE_STREAM])
 
 
@@ -42,7 +43,8 @@ class Policy:
         if protocol not in PROTOCOLS:
             raise ValueError(f"protocol {protocol!r}, expected one of {PROTOCOLS}")
         self.maps = EpisodeMaps.build(obs["layout"], obs["goal"])
-        self.noise_rng = np.random.default_rng([seed, NOISE_STREAM]) if protocol == "sampled" else None
+        self.noise_rng = (np.random.default_rng([seed, NOISE_STREAM]) if protocol == "sampled"
+                          else None)
 
     def action_noise(self, rows: int) -> np.ndarray | None:
         """(rows, 2) standard normals under the sampled protocol, None under the mean protocol."""

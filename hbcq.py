@@ -84,7 +84,8 @@ def main(args: Args) -> None:
                                 "losses/imitation": imitation_loss.item(),
                                 "charts/q_mean": q_labelled.mean().item()})
         if iteration % args.eval_every == 0 or iteration == args.iterations:
-            run.evaluate(iteration, checkpoints.hierarchical_entry(q, ll, imitation, args.threshold))
+            run.evaluate(iteration,
+                         checkpoints.hierarchical_entry(q, ll, imitation, args.threshold))
     run.finish(checkpoints.hierarchical_entry(q, ll, imitation, args.threshold))
 
 

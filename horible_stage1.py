@@ -85,7 +85,8 @@ def main(args: Args) -> None:
     device = harness.train_device(args)
     torch.set_flush_denormal(True)  # posteriors of ~1e-40 (denormals) slow the LL backward 2x
     if args.init is None:
-        hl, ll = networks.VRN(residual=args.vrn_residual), networks.GaussianMLP(mlp_input=args.mlp_input)
+        hl = networks.VRN(residual=args.vrn_residual)
+        ll = networks.GaussianMLP(mlp_input=args.mlp_input)
     else:
         entry = checkpoints.hierarchical_entry_or_exit(args.init, {"hhim"}, args, "--init")
         hl, ll = networks.build_network(entry["hl"]), networks.build_network(entry["ll"])

@@ -103,7 +103,8 @@ class GaussianMLP(Network):
         return gaussian_log_prob(*self(features, z), actions)
 
     def action(self, features, z=None, noise=None):
-        """The mean action; with `noise` (B, 2) of standard normals, the sample mean + std * noise."""
+        """The mean action; with `noise` (B, 2) of standard normals, the sample
+        mean + std * noise."""
         mean, log_std = self(features, z)
         return mean if noise is None else mean + log_std.exp() * noise
 

@@ -51,7 +51,7 @@ ROWS = {
 }
 # preset -> (seeds, iterations per kind, --eval-every divisor, --eval-episodes)
 PRESETS = {
-    "quick": (1, {"flat": 2000, "hierarchical": 1500, "init": 500, "refinement": 1500}, 2, 5),
+    "quick": (1, {"flat": 1000, "hierarchical": 750, "init": 250, "refinement": 750}, 1, 5),
     "paper": (10, {"flat": 10000, "hierarchical": 10000, "init": 2500, "refinement": 10000}, 4, 10),
     "smoke": (1, {"flat": 4, "hierarchical": 4, "init": 4, "refinement": 4}, 1, 1),  # for tests
 }
@@ -61,7 +61,8 @@ PRESETS = {
 class Args:
     RANGES: ClassVar[dict] = {"seeds": cli.AT_LEAST_1, "workers": cli.AT_LEAST_1}
     preset: Literal["quick", "paper", "smoke"] = "paper"
-    """quick: 1 seed, short runs, 5 evaluation episodes per layout; paper: 10 seeds, the paper's
+    """quick: 1 seed, short runs (1000 iterations flat, 750 hierarchical), one evaluation at the end
+    with 5 episodes per layout, in about 10 minutes on 2 cores; paper: 10 seeds, the paper's
     iteration counts (10000; 2500 for the HHIM initialisation of stage 1); smoke: 4 iterations
     (a check that everything runs, used by the tests)"""
     seeds: int | None = None
@@ -281,7 +282,8 @@ def protocol_section(table, paper, protocol: str) -> list[str]:
                 for s, setting in enumerate(SETTINGS):
                     pm, ps = paper[row][3 * d + s]
                     ours = table.get((row, dataset))
-                    mine = f"{ours[kind][setting][0]:.3f} +- {ours[kind][setting][1]:.3f}" if ours else "-"
+                    mine = (f"{ours[kind][setting][0]:.3f} +- {ours[kind][setting][1]:.3f}"
+                            if ours else "-")
                     cells.append(f"{mine} [{pm:.3f} +- {ps:.3f}]" if kind == "best" else mine)
             text.append(f"| {row} | " + " | ".join(cells) + " |\n")
     figures = fidelity(table, paper)
@@ -295,7 +297,8 @@ def protocol_section(table, paper, protocol: str) -> list[str]:
                 f"within a column)\n")
     text.append(f"\n### Hypotheses ({protocol}, best policies; 'holds' = difference > 2 "
                 f"standard errors)\n\n")
-    text += [f"- {line}\n" if not line.startswith("H.") else f"\n{line}\n\n" for line in verdicts(table)]
+    text += [f"- {line}\n" if not line.startswith("H.") else f"\n{line}\n\n"
+             for line in verdicts(table)]
     return text
 
 
@@ -324,9 +327,9 @@ def write_report(args: Args, seconds: float) -> str:
             f"its argmax and TD3+BC's actor is deterministic under both.\n"]
     for protocol in PROTOCOLS:
         text += protocol_section(tables[protocol], paper, protocol)
+    others = ", ".join(f"`table1_{p}.png`, `curves_{p}.png` ({p})" for p in PROTOCOLS[1:])
     text.append(f"\nPlots: `table1.png` and `curves.png` ({PROTOCOLS[0]}: best policies, success "
-                "vs iteration), " + ", ".join(f"`table1_{p}.png`, `curves_{p}.png`"
-                                             for p in PROTOCOLS[1:]) + f" ({', '.join(PROTOCOLS[1:])}).\n")
+                f"vs iteration), {others}.\n")
     report = "".join(text)
     with open(os.path.join(args.results, "table1.md"), "w") as f:
         f.write(report)

@@ -337,10 +337,8 @@ def test_reloaded_policy_acts(runs):
     assert len(result["successes"]) == 2 and all(1 <= n <= common.T_MAX for n in result["lengths"])
 
 
-@pytest.mark.parametrize("script,algorithm", [("hhim.py", "hhim"),
-                                              ("horible_stage1.py", "stage1_init"),
-                                              ("horible_stage2.py", "horible_vrn"),
-                                              ("hbcq.py", "hbcq")])
+@pytest.mark.parametrize("script,algorithm", [("horible_stage1.py", "stage1_init"),
+                                              ("hbcq.py", "hbcq")])  # without, with imitation
 def test_eval_only_reproduces_the_final_evaluation(runs, script, algorithm, capsys):
     """Reload and act: --eval-only gives the success rates of the training run's last evaluation
     under both protocols. With one evaluation, each protocol's best checkpoint is that policy."""

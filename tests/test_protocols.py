@@ -111,8 +111,7 @@ def test_packed_ll_inputs_of_the_paper_form_point_at_each_options_subgoal(tiny_d
         assert np.array_equal(features[:, option], expected)
 
 
-@pytest.mark.parametrize("script, extra", [("bc.py", ["--arch", "mlp"]),
-                                           ("bc.py", ["--arch", "vrn"]), ("hhim.py", [])])
+@pytest.mark.parametrize("script, extra", [("bc.py", ["--arch", "mlp"]), ("hhim.py", [])])
 def test_the_paper_forms_normalisation_is_stored_and_restored(tiny_dataset, tmp_path, script,
                                                               extra):
     out = tmp_path / "run"

@@ -43,9 +43,10 @@ def test_job_graph_dependencies():
     command = jobs["stage1_init-optimal-s0"].command
     assert command[command.index("--init") + 1] == os.path.join(
         "R", "runs", "hhim_init-optimal-s0", "checkpoint.pt")
-    assert command[command.index("--iterations") + 1] == "1500"
+    assert command[command.index("--iterations") + 1] == "750"
+    assert command[command.index("--eval-every") + 1] == "750"  # one evaluation, at the end
     assert jobs["hhim_init-optimal-s0"].command[jobs["hhim_init-optimal-s0"].command.index(
-        "--iterations") + 1] == "500"
+        "--iterations") + 1] == "250"
     assert jobs["data-optimal"].done_file == os.path.join("D", "optimal.npz")
 
 
@@ -101,8 +102,9 @@ def _fake_run(runs, name, dataset, seed, best, last):
     halved = {"sampled": 1.0, "mean": 0.5}
     protocols = {p: {"best": {s: v * f for s, v in zip(settings, best)},
                      "last": {s: v * f for s, v in zip(settings, last)}} for p, f in halved.items()}
-    json.dump({**protocols, "curve": [{"iteration": 10, **{p: protocols[p]["last"] for p in halved}}],
-               "wall_time_s": 60.0}, open(folder / "results.json", "w"))
+    curve = [{"iteration": 10, **{p: protocols[p]["last"] for p in halved}}]
+    json.dump({**protocols, "curve": curve, "wall_time_s": 60.0},
+              open(folder / "results.json", "w"))
 
 
 def test_table_and_verdicts_are_computed_from_the_runs(tmp_path):
