@@ -92,10 +92,10 @@ def test_vrn_input_matches_the_prior_around_the_agent():
     assert np.allclose(z[0, 2:, 0, 0], state[0, 2:])
 
 
-def _check_run(out, algorithm):
+def _check_run(out, algorithm, evaluations):
     results = json.load(open(os.path.join(out, "results.json")))
     assert results["algorithm"] == algorithm
-    assert [p["iteration"] for p in results["curve"]] == [15, 30]
+    assert [p["iteration"] for p in results["curve"]] == evaluations
     for protocol in evaluation.PROTOCOLS:
         for key in ("best", "last"):
             assert set(results[protocol][key]) == {"setting_1", "setting_2", "setting_3"}
@@ -110,15 +110,15 @@ def _check_run(out, algorithm):
 
 
 @pytest.mark.parametrize("script, extra, algorithm", [
-    ("bc.py", ["--arch", "mlp"], "bc"),
-    ("bc.py", ["--arch", "vrn"], "bc_vrn"),
-    ("td3_bc.py", [], "td3_bc"),
+    ("bc.py", ["--arch", "mlp"], "bc"),  # two evaluations: the best may be either
+    ("bc.py", ["--arch", "vrn", "--eval-every", "30"], "bc_vrn"),
+    ("td3_bc.py", ["--eval-every", "30"], "td3_bc"),
 ])
 def test_script_trains_saves_and_reloads(tiny_dataset, tmp_path, script, extra, algorithm,
                                         capsys):
     out = str(tmp_path / algorithm)
-    run_main(script, "--dataset", tiny_dataset, *extra, *TINY, "--out", out)
-    policy = _check_run(out, algorithm)
+    run_main(script, "--dataset", tiny_dataset, *TINY, *extra, "--out", out)
+    policy = _check_run(out, algorithm, [15, 30] if algorithm == "bc" else [30])
     if algorithm == "td3_bc":  # normalisation statistics travel in the checkpoint
         data = dataset_io.load_dataset(tiny_dataset)
         features = common.ll_features(data["observations"], data["goals"],

@@ -225,9 +225,6 @@ def test_a_chain_of_runs_keeps_one_vrn_form(runs, tiny_dataset, tmp_path, capsys
     code, stderr = main_exit(capsys, "hbcq.py", "--dataset", tiny_dataset, *TINY, "--vrn-residual",
                              "--init-from-stage1", "--stage1", stage1, "--out", tmp_path / "y")
     assert code == 2 and "give every run of a chain the same" in stderr
-    _train("hbcq.py", tmp_path / "z", tiny_dataset, "--vrn-residual", "--stage1", stage1)
-    checkpoint = checkpoints.load_checkpoint(str(tmp_path / "z" / "checkpoint.pt"))
-    assert checkpoint["policy"]["hl"]["spec"]["residual"]
 
 
 def test_polyak_update():
@@ -325,9 +322,12 @@ def test_hbcq_takes_an_hhim_ll_only_when_it_learns_q_from_scratch(runs, tiny_dat
                              "--init-from-stage1", "--stage1", hhim_checkpoint,
                              "--out", tmp_path / "x")
     assert code == 2 and "'hhim' checkpoint" in stderr
-    _train("hbcq.py", tmp_path / "y", tiny_dataset, "--stage1", hhim_checkpoint)
+    # Q from scratch takes only the LL, so a residual Q over a checkpoint of the default VRN form
+    _train("hbcq.py", tmp_path / "y", tiny_dataset, "--stage1", hhim_checkpoint, "--vrn-residual")
     policy = _checkpoint(str(tmp_path / "y"))["policy"]
     assert torch.equal(_weights(policy["ll"]), _weights(_checkpoint(runs["hhim"])["policy"]["ll"]))
+    assert policy["hl"]["spec"]["residual"]
+    assert not _checkpoint(runs["hhim"])["policy"]["hl"]["spec"]["residual"]
 
 
 def test_reloaded_policy_acts(runs):

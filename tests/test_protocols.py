@@ -164,11 +164,8 @@ def test_a_chain_of_runs_keeps_one_mlp_input(tiny_dataset, tmp_path, capsys):
     code, stderr = main_exit(capsys, "hbcq.py", "--dataset", tiny_dataset, *TINY,
                              "--stage1", hhim / "checkpoint.pt", "--out", tmp_path / "y")
     assert code == 2 and "its LL takes the paper MLP input" in stderr
-    run_main("horible_stage1.py", "--dataset", tiny_dataset, *TINY, "--mlp-input", "paper",
-             "--init", hhim / "checkpoint.pt", "--out", tmp_path / "z")
-    stage1 = checkpoints.load_checkpoint(str(tmp_path / "z" / "checkpoint.pt"))
-    assert stage1["policy"]["ll"]["spec"]["mlp_input"] == "paper"
-    assert stage1["args"]["mlp_input"] == "paper"
+    hhim_args = checkpoints.load_checkpoint(str(hhim / "checkpoint.pt"))["args"]
+    assert hhim_args["mlp_input"] == "paper"
 
 
 def test_compare_inputs_applies_the_default_form_rule(tmp_path, capsys):

@@ -163,10 +163,10 @@ def test_dask_local_cluster_runs_the_same_jobs(tmp_path):
 
 
 def test_tiny_end_to_end_run(tmp_path, capsys):
-    """Every row with 4 iterations on a small dataset of 12 episodes: the jobs are the scripts'
-    real command lines, run as reproduce.py runs them. The mediocre dataset's jobs (the same
-    command lines on another file) are finished runs already, so that the run resumes past them
-    and the table holds both datasets."""
+    """Every hierarchical row with 4 iterations on a small dataset of 12 episodes: the jobs are
+    the scripts' real command lines, run as reproduce.py runs them (the flat scripts run end to
+    end in test_flat.py). The mediocre dataset's jobs and the optimal dataset's flat rows are
+    finished runs already, so that the run resumes past them and the table holds every cell."""
     from conftest import run_main, run_script
     data_dir = tmp_path / "data"
     data_dir.mkdir()
@@ -176,11 +176,14 @@ def test_tiny_end_to_end_run(tmp_path, capsys):
     results = tmp_path / "results"
     for name in ["hhim_init"] + [name for name, _, _, _ in reproduce.ROWS.values()]:
         _fake_run(results / "runs", name, "mediocre", 0, [0.25] * 3, [0.25] * 3)
+    for name, _, kind, _ in reproduce.ROWS.values():
+        if kind == "flat":
+            _fake_run(results / "runs", name, "optimal", 0, [0.5] * 3, [0.5] * 3)
     command = ["reproduce.py", "--preset", "smoke", "--results", str(results), "--data-dir",
                str(data_dir), "--workers", "2", "--extra=--batch-size 8"]
     result = run_script(*command, timeout=600)
     assert result.returncode == 0, result.stderr[-2000:]
-    assert "20 jobs, 11 already done, 9 to run" in result.stdout
+    assert "20 jobs, 14 already done, 6 to run" in result.stdout
     assert "FAILED" not in result.stdout and "did not finish" not in result.stdout
     table = (results / "table1.md").read_text()
     for row in reproduce.ROWS:

@@ -67,8 +67,9 @@ def test_the_script_pairs_table_1s_setting_1_evaluation(tmp_path, capsys):
                                           eval_episodes=1, seed=2, out=out))
     with open(out) as f:
         figures = json.load(f)["results"][0]
-    table = harness.eval_policy_settings(checkpoints.load_policy(path),
-                                         hhim.Args(seed=2, eval_episodes=1))
-    assert figures["setting_1"] == table["sampled"]["setting_1"]  # the default protocol
+    episodes, reset_seed = evaluation.setting_episodes(1, 1, evaluation.eval_seed(2))
+    as_in_table = evaluation.evaluate(checkpoints.load_policy(path), episodes, reset_seed,
+                                      "sampled")  # the default protocol
+    assert figures["setting_1"] == as_in_table["success_rate"]
     assert 0.0 <= figures["map-only-hl"] <= 1.0
     assert "map-only-hl" in capsys.readouterr().out
