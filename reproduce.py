@@ -11,7 +11,7 @@ Jobs run in local processes (`--workers`), or on a Dask cluster (`--dask ADDRESS
 Every evaluation runs both protocols (evaluation.PROTOCOLS); table1.md holds one Table 1 per
 protocol, the headline ("sampled") first, each with its fidelity figures and verdicts.
 
-    python reproduce.py --preset quick            # all rows, 1 seed, short runs (~13 min, 2 cores)
+    python reproduce.py --preset quick            # all rows, 1 seed, short runs (~10 min, 2 cores)
     python reproduce.py --preset paper            # 10 seeds, the paper's iteration counts
     python reproduce.py --table-only              # rebuild the tables and plots from finished runs
 """
