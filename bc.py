@@ -20,7 +20,6 @@ from tqdm import trange
 import checkpoints
 import cli
 import common
-import dataset_io
 import harness
 import networks
 
@@ -42,10 +41,11 @@ def main(args: Args) -> None:
     run = harness.Run(ALGORITHMS[args.arch], args)
     harness.seed_everything(args.seed)
     device = harness.train_device(args)
-    data = dataset_io.load_dataset_or_exit(args.dataset)
+    data = harness.load_training_data(args)
     maps = common.dataset_maps(data)
     observations, episodes = data["observations"], data["episode_ids"]
-    features = common.mlp_input(args.mlp_input, observations, data["goals"], maps, episodes)
+    features = common.mlp_input(args.mlp_input, observations, common.flat_targets(data), maps,
+                                episodes)
     actions = torch.as_tensor(data["actions"])
 
     net = (networks.GaussianMLP(mlp_input=args.mlp_input) if args.arch == "mlp"

@@ -1,10 +1,11 @@
 """Checkpoints: what a training script writes and every other script reads.
 
-A checkpoint (CHECKPOINT_FORMAT) holds the algorithm, its Args, the physics it was trained under
-and a policy entry: a flat network, or the HL, LL and (for BCQ) imitation networks of a
-hierarchical policy, each rebuilt by networks.build_network. Loading refuses a file of another
-format, other physics or another algorithm with one ValueError; the *_or_exit forms end a CLI
-with one line instead.
+A checkpoint (CHECKPOINT_FORMAT) holds the algorithm, its Args, the world and physics it was
+trained under and a policy entry: a flat network, or the HL, LL and (for BCQ) imitation networks
+of a hierarchical policy, each rebuilt by networks.build_network. Loading refuses a file of
+another format, another world (when one is asked for), other physics or another algorithm with
+one ValueError; the *_or_exit forms end a CLI with one line instead. A checkpoint that names no
+world is one of PointMazeNav-v0.
 """
 
 from __future__ import annotations
@@ -15,9 +16,10 @@ import os
 import torch
 
 from cli import exit_with_error
-from common import physics, physics_mismatch
+from common import physics_mismatch
 from evaluation import FlatPolicy, Policy, hierarchical_policy
 from networks import BCQ_THRESHOLD, VRN, GaussianMLP, Network, build_network
+from worlds import DEFAULT_WORLD, POINTMAZENAV, World, get_world
 
 
 CHECKPOINT_FORMAT = "horible-vrn/1"
@@ -33,26 +35,35 @@ def hierarchical_entry(hl: VRN, ll: GaussianMLP, imitation: VRN | None = None,
             "imitation": None if imitation is None else imitation.entry(), "threshold": threshold}
 
 
-def policy_from_entry(entry: dict) -> Policy:
+def policy_from_entry(entry: dict, world: World = POINTMAZENAV) -> Policy:
+    """The policy of a checkpoint's entry, acting in `world` (its H)."""
     if entry["kind"] == "flat":
         return FlatPolicy(build_network(entry["net"]))
     imitation = entry["imitation"] and build_network(entry["imitation"])
     return hierarchical_policy(build_network(entry["hl"]), build_network(entry["ll"]), imitation,
-                               entry["threshold"])
+                               entry["threshold"], world.subgoal_horizon)
 
 
-def save_checkpoint(path: str, algorithm: str, args, policy_entry: dict, **extra) -> None:
+def save_checkpoint(path: str, algorithm: str, args, policy_entry: dict,
+                    world: World = POINTMAZENAV, **extra) -> None:
     """Write a checkpoint atomically: weights, Args and what is needed to act."""
     from dataclasses import asdict
     checkpoint = {"format": CHECKPOINT_FORMAT, "algorithm": algorithm, "args": asdict(args),
-                  "physics": physics(), "policy": policy_entry, **extra}
+                  "world": world.name, "physics": world.physics(), "policy": policy_entry,
+                  **extra}
     tmp = f"{path}.tmp{os.getpid()}"
     torch.save(checkpoint, tmp)
     os.replace(tmp, path)
 
 
-def load_checkpoint(path: str, algorithms=None) -> dict:
-    """Load a checkpoint; a missing, corrupted or wrong-kind file raises one ValueError."""
+def checkpoint_world(checkpoint: dict) -> World:
+    """The world a loaded checkpoint was trained in."""
+    return get_world(checkpoint.get("world", DEFAULT_WORLD))
+
+
+def load_checkpoint(path: str, algorithms=None, world: World | None = None) -> dict:
+    """Load a checkpoint (of `world`, when given); a missing, corrupted or wrong-kind file raises
+    one ValueError."""
     if not os.path.isfile(path):
         raise ValueError(f"{path}: no such file")
     try:
@@ -61,7 +72,15 @@ def load_checkpoint(path: str, algorithms=None) -> dict:
         raise ValueError(f"{path}: not a readable checkpoint ({type(error).__name__})") from None
     if not isinstance(checkpoint, dict) or checkpoint.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path}: not a {CHECKPOINT_FORMAT} checkpoint")
-    mismatch = physics_mismatch(checkpoint.get("physics"))
+    recorded = checkpoint.get("world", DEFAULT_WORLD)
+    if world is not None and recorded != world.name:
+        raise ValueError(f"{path}: a checkpoint of the world {recorded}, this run is in "
+                         f"{world.name} (--world)")
+    try:
+        recorded_world = get_world(recorded)
+    except (ValueError, ImportError) as error:
+        raise ValueError(f"{path}: {error}") from None
+    mismatch = physics_mismatch(checkpoint.get("physics"), recorded_world.physics())
     if mismatch:
         raise ValueError(f"{path}: {mismatch}")
     if algorithms is not None and checkpoint["algorithm"] not in algorithms:
@@ -75,14 +94,15 @@ def load_checkpoint(path: str, algorithms=None) -> dict:
 
 
 def load_policy(path: str) -> Policy:
-    """Any script's checkpoint -> a policy that `evaluate` runs."""
-    return policy_from_entry(load_checkpoint(path)["policy"])
+    """Any script's checkpoint -> a policy that `evaluate` runs in the checkpoint's world."""
+    checkpoint = load_checkpoint(path)
+    return policy_from_entry(checkpoint["policy"], checkpoint_world(checkpoint))
 
 
 def ll_entry_or_exit(path: str, algorithms, args, flag: str) -> dict:
     """The policy entry of a hierarchical checkpoint whose LL a run builds on (`flag`); its LL must
     take the MLP input that --mlp-input asks for (a chain of runs uses one form)."""
-    entry = load_checkpoint_or_exit(path, algorithms)["policy"]
+    entry = load_checkpoint_or_exit(path, algorithms, get_world(args.world))["policy"]
     form = entry["ll"]["spec"].get("mlp_input", "relative")
     if form != args.mlp_input:
         exit_with_error(f"{flag} {path}: its LL takes the {form} MLP input, this run has "
@@ -111,9 +131,9 @@ def stage1_entry_or_exit(args, uses_hl: bool = True) -> dict:
     return hierarchical_entry_or_exit(args.stage1, {"stage1", "stage1_init"}, args, "--stage1")
 
 
-def load_checkpoint_or_exit(path: str, algorithms=None) -> dict:
+def load_checkpoint_or_exit(path: str, algorithms=None, world: World | None = None) -> dict:
     try:
-        return load_checkpoint(path, algorithms)
+        return load_checkpoint(path, algorithms, world)
     except ValueError as error:
         exit_with_error(str(error))
 

@@ -10,8 +10,14 @@ those checkpoints' success rates were measured. `--collector scripted` is the sc
 (HL: the prior's best neighbour, or a random direction 42 % of the time for mediocre; LL: a
 controller), kept for tests and comparison.
 
+In a Gymnasium-Robotics PointMaze world (`--world pointmaze-large`, worlds.py) the collector is
+scripted, in the manner of the D4RL generation: the HL follows the prior (mediocre: a random
+direction 42 % of the time), the LL is a waypoint PD controller towards the sub-goal cell's centre
+(the goal point in the goal cell) with Gaussian action noise, and episodes end at success.
+
     python collect_data.py --quality optimal           # -> optimal.npz
     python collect_data.py --quality mediocre          # -> mediocre.npz
+    python collect_data.py --world pointmaze-large --out pm-large-optimal.npz
     python collect_data.py --collector runs/collector-s0/checkpoint_0400000.pt --out x.npz
     python collect_data.py --quality optimal --minari horible/optimal-v0   # also into Minari
 """
@@ -32,6 +38,8 @@ import common
 import dataset_io
 import env_pointmaze
 import evaluation
+import harness
+import worlds
 
 MEDIOCRE_RANDOM_HL = 0.42  # probability that the mediocre expert's HL picks a random direction
 COLLECTORS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "collectors")
@@ -40,8 +48,11 @@ COLLECTORS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "collector
 @dataclass
 class Args:
     RANGES: ClassVar[dict] = {"rollouts_per_pair": cli.AT_LEAST_1,
-                              "pairs_per_layout": cli.Range(1, 25), "seed": cli.NON_NEGATIVE,
+                              "pairs_per_layout": cli.AT_LEAST_1, "seed": cli.NON_NEGATIVE,
                               "batch": cli.AT_LEAST_1, "eval_episodes": cli.NON_NEGATIVE}
+    world: harness.WorldName = worlds.DEFAULT_WORLD
+    """the world to collect in: pointmazenav (PointMazeNav-v0) or a Gymnasium-Robotics PointMaze
+    maze, where the collector is the scripted waypoint controller"""
     quality: Literal["optimal", "mediocre"] = "optimal"
     """which committed collector (collectors/QUALITY.pt) collects; with --collector scripted:
     the scripted expert's HL follows the prior (optimal) or is random 42 % of the time (mediocre)"""
@@ -49,10 +60,11 @@ class Args:
     """'scripted', or a train_collector.py checkpoint (default: collectors/QUALITY.pt)"""
     out: str | None = None
     """where to write the dataset (default: QUALITY.npz)"""
-    rollouts_per_pair: int = 20
-    """rollouts for each of the 25 start/goal pairs of each of the 12 data layouts (setting 1)"""
-    pairs_per_layout: int = 25
-    """collect on the first this many of each data layout's 25 setting-1 pairs (1..25)"""
+    rollouts_per_pair: int | None = None
+    """rollouts of each setting-1 start/goal pair (default: 20 in PointMazeNav-v0, 25 pairs on
+    each of 12 layouts; 6 in a PointMaze world, whose maze has about 1000 pairs)"""
+    pairs_per_layout: int | None = None
+    """collect on the first this many of each data layout's setting-1 pairs (default: all)"""
     seed: int = 0
     """seed of the start states and of the mediocre expert's HL noise"""
     batch: int = 500
@@ -101,15 +113,39 @@ def controller(features: np.ndarray, noise: np.ndarray | None = None) -> np.ndar
     return np.clip(np.stack([thrust, rotation], axis=1), -1.0, 1.0)
 
 
-def expert(quality: str, seed: int) -> evaluation.HierarchicalPolicy:
+WAYPOINT_GAINS = (10.0, 1.0)  # PointMaze's LL: a = Kp (target - position) - Kd velocity (D4RL's)
+WAYPOINT_NOISE = 0.3  # standard deviation of its Gaussian action noise
+
+
+def waypoint_controller(seed: int):
+    """The PointMaze expert LL on the relative MLP input (common.ll_features): PD control of the
+    x/y forces towards the target (the sub-goal cell's centre, or the goal point), plus noise."""
+    rng = np.random.default_rng([seed, 1])
+
+    def act(features: np.ndarray, noise: np.ndarray | None = None) -> np.ndarray:
+        to_target, velocity = features[:, 7:9], features[:, 4:6]
+        action = WAYPOINT_GAINS[0] * to_target - WAYPOINT_GAINS[1] * velocity
+        return np.clip(action + WAYPOINT_NOISE * rng.standard_normal(action.shape), -1.0, 1.0)
+    return act
+
+
+def expert(quality: str, seed: int,
+           world: worlds.World = worlds.POINTMAZENAV) -> evaluation.HierarchicalPolicy:
     random_prob = MEDIOCRE_RANDOM_HL if quality == "mediocre" else 0.0
+    low_level = controller if world is worlds.POINTMAZENAV else waypoint_controller(seed)
     return evaluation.HierarchicalPolicy(evaluation.PriorFollowingHL(random_prob, seed),
-                                         controller)
+                                         low_level, world.subgoal_horizon)
 
 
 def collector_path(args: Args) -> str:
     """'scripted' or the checkpoint that collects; a missing or wrong checkpoint exits. Without
-    --collector and without a committed collectors/QUALITY.pt, the scripted expert, announced."""
+    --collector and without a committed collectors/QUALITY.pt, the scripted expert, announced;
+    in a PointMaze world, the scripted expert always."""
+    if args.world != worlds.DEFAULT_WORLD:
+        if args.collector not in (None, "scripted"):
+            cli.exit_with_error(f"--collector {args.collector}: in --world {args.world} the "
+                                "collector is the scripted one")
+        return "scripted"
     path = args.collector or os.path.join(COLLECTORS, f"{args.quality}.pt")
     if args.collector is None and not os.path.exists(path):
         print(f"{os.path.relpath(path)} not found: collecting with the scripted expert "
@@ -122,35 +158,47 @@ def collector_path(args: Args) -> str:
     return path
 
 
-def collecting_policy(path: str, quality: str, seed: int) -> evaluation.HierarchicalPolicy:
-    return expert(quality, seed) if path == "scripted" else checkpoints.load_policy(path)
+def collecting_policy(path: str, quality: str, seed: int,
+                      world: worlds.World = worlds.POINTMAZENAV) -> evaluation.HierarchicalPolicy:
+    return expert(quality, seed, world) if path == "scripted" else checkpoints.load_policy(path)
 
 
-def diagnostics(data: dict) -> dict:
+def diagnostics(data: dict, world: worlds.World = worlds.POINTMAZENAV) -> dict:
     """How the data's HL decisions (Alg. 1 segment starts) relate to what learners can infer:
     the agreement of the heuristic labels (common.heuristic_labels) with the collector's own HL
-    actions, and the share of decisions not among the prior's best neighbours (ties agree)."""
-    segments = common.hl_dataset(data)
+    actions, the share of decisions not among the prior's best neighbours (ties agree), and the
+    steps per tile change (what a world's H and discount are calibrated on, worlds.py)."""
+    segments = common.hl_dataset(data, horizon=world.subgoal_horizon)
     start_priors = segments.start_priors()
     chosen = np.take_along_axis(start_priors, segments.expert_options[:, None], axis=1)[:, 0]
     return {"label_agreement": float((segments.labels == segments.expert_options).mean()),
             "differs_from_prior": float((chosen < start_priors.max(axis=1)).mean()),
-            "hl_decisions": len(segments)}
+            "hl_decisions": len(segments),
+            "steps_per_tile_change": float(len(data["actions"]) / np.sum(
+                (common.tiles_of(data["observations"][:, :2])
+                 != common.tiles_of(data["next_observations"][:, :2])).any(axis=1)))}
 
 
 def collect(args: Args) -> dict:
     """Roll the expert out on every setting-1 pair `rollouts_per_pair` times; the dataset dict."""
-    episodes = [pair for k, pair in enumerate(common.start_goal_pairs(1))
-                if k % 25 < args.pairs_per_layout for _ in range(args.rollouts_per_pair)]
+    world = worlds.get_world(args.world)
+    own = world is worlds.POINTMAZENAV
+    rollouts = args.rollouts_per_pair or (20 if own else 6)
+    by_layout: dict = {}
+    for pair in world.pairs(1):
+        by_layout.setdefault(pair[0], []).append(pair)
+    episodes = [pair for pairs in by_layout.values() for pair in pairs[:args.pairs_per_layout]
+                for _ in range(rollouts)]
     path = collector_path(args)
-    policy = collecting_policy(path, args.quality, args.seed)
+    policy = collecting_policy(path, args.quality, args.seed, world)
     parts: dict = {k: [] for k in ("observations", "actions", "next_observations", "terminals",
-                                   "options")}
+                                   "options", *([] if own else ["goal_points"]))}
     successes, layout_ids, goals = [], [], []
     with tqdm(total=len(episodes), desc=f"collect {args.quality}", unit="ep") as bar:
         for start in range(0, len(episodes), args.batch):
             chunk = episodes[start:start + args.batch]
-            result = evaluation.rollout(policy, chunk, seed=args.seed * 10**6 + start, record=True)
+            result = evaluation.rollout(policy, chunk, seed=args.seed * 10**6 + start,
+                                        record=True, world=world)
             for key in parts:
                 parts[key].extend(result.transitions[key])
             successes.extend(result.successes.tolist())
@@ -163,7 +211,7 @@ def collect(args: Args) -> dict:
     timeouts = np.zeros_like(terminals)
     timeouts[np.cumsum(lengths)[~np.array(successes)] - 1] = True
     layout_ids = np.array(layout_ids, dtype=np.int64)
-    return {
+    data = {
         "observations": np.concatenate(parts["observations"]).astype(np.float32),
         "actions": np.concatenate(parts["actions"]).astype(np.float32),
         "next_observations": np.concatenate(parts["next_observations"]).astype(np.float32),
@@ -172,14 +220,17 @@ def collect(args: Args) -> dict:
         "timeouts": timeouts,
         "episode_ids": np.repeat(np.arange(len(lengths)), lengths),
         "goals": np.repeat(np.array(goals, dtype=np.int64), lengths, axis=0),
-        "layouts": common.layouts()[layout_ids],
+        "layouts": world.layouts()[layout_ids],
         "layout_ids": layout_ids,
         "expert_options": np.concatenate(parts["options"]).astype(np.int64),
         "meta": {"quality": args.quality, "seed": args.seed,
-                 "dt": env_pointmaze.TIMESTEP * env_pointmaze.FRAME_SKIP,
+                 "dt": env_pointmaze.TIMESTEP * env_pointmaze.FRAME_SKIP if own else 0.01,
                  "collector": path if path == "scripted" else os.path.relpath(path),
                  "collector_sha256": None if path == "scripted" else checkpoints.sha256(path)},
     }
+    if not own:
+        data["goal_points"] = np.concatenate(parts["goal_points"])
+    return data
 
 
 def main(args: Args) -> None:
@@ -187,24 +238,27 @@ def main(args: Args) -> None:
     cli.check_writable(out, "--out")
     if args.minari is not None:
         dataset_io.check_minari_name(args.minari, "--minari")
+    world = harness.world_of(args)
     t0 = time.time()
     data = collect(args)
     meta = data["meta"]
     meta["success_rate"] = float(data["terminals"].sum() / len(data["layout_ids"]))
-    meta.update(diagnostics(data))
-    data["meta"] = dataset_io.dataset_meta(**meta)
+    meta.update(diagnostics(data, world))
+    data["meta"] = dataset_io.dataset_meta(world, **meta)
     dataset_io.save_dataset(out, data)
     print(f"wrote {out}: {len(data['layout_ids'])} episodes, {len(data['actions'])} transitions, "
           f"success rate {meta['success_rate']:.3f}, {time.time() - t0:.1f} s")
     print(f"collector {meta['collector']} (sha256 {meta['collector_sha256']}): heuristic labels "
           f"agree with its HL actions on {meta['label_agreement']:.3f} of "
           f"{meta['hl_decisions']} HL decisions; {meta['differs_from_prior']:.3f} of them are not "
-          "a best neighbour of the prior")
+          f"a best neighbour of the prior; {meta['steps_per_tile_change']:.2f} steps per tile "
+          "change")
     if args.minari is not None:
-        dataset_io.export_minari(args.minari, dataset_io.load_dataset(out), out)
+        dataset_io.export_minari(args.minari, dataset_io.load_dataset(out, world), out)
     if args.eval_episodes > 0:
-        policy = collecting_policy(meta["collector"], args.quality, args.seed + 1)
-        results = evaluation.evaluate_settings(policy, args.eval_episodes, seed=12345)
+        policy = collecting_policy(meta["collector"], args.quality, args.seed + 1, world)
+        results = evaluation.evaluate_settings(policy, args.eval_episodes, seed=12345,
+                                               world=world)
         print("collector success rates: " + ", ".join(
             f"setting {s}: {r['success_rate']:.3f}" for s, r in results.items()))
 

@@ -223,6 +223,20 @@ def mlp_input(form: str, states: np.ndarray, target_tiles: np.ndarray, maps: Epi
     return features(states, target_tiles, maps, episodes)
 
 
+def goal_targets(data: dict) -> np.ndarray | None:
+    """(N, 2) the goal point of each transition as a target "tile" of the MLP input (the point
+    less 0.5, since the features aim at a target tile's centre), in a dataset of a world with goal
+    points (PointMaze, the optional key "goal_points"); None in one without."""
+    return None if "goal_points" not in data else data["goal_points"] - np.float32(0.5)
+
+
+def flat_targets(data: dict) -> np.ndarray:
+    """The target of each transition's flat-policy input: the goal point where the dataset has
+    goal points (goal_targets), else the goal tile."""
+    targets = goal_targets(data)
+    return data["goals"] if targets is None else targets
+
+
 def episode_goals(data: dict) -> np.ndarray:
     """The goal tile of each episode (E, 2) of a loaded dataset."""
     first = np.flatnonzero(np.append(True, data["episode_ids"][1:] != data["episode_ids"][:-1]))
@@ -244,11 +258,13 @@ UNRECORDED_PHYSICS = {"TIMESTEP": 0.01, "FRAME_SKIP": 10.0, "THRUST_GEAR": 3.0,
                       "DAMPING_THETA": 5.0, "AGENT_RADIUS": 0.15}
 
 
-def physics_mismatch(recorded: dict | None) -> str | None:
-    """Why a checkpoint's or dataset's recorded physics are not the world's now (None: they are);
-    a file that records none was made in world v2 (UNRECORDED_PHYSICS)."""
+def physics_mismatch(recorded: dict | None, current: dict | None = None) -> str | None:
+    """Why a checkpoint's or dataset's recorded physics are not `current` (default: those of
+    PointMazeNav-v0 now; None: they are); a file that records none was made in world v2
+    (UNRECORDED_PHYSICS)."""
     recorded = UNRECORDED_PHYSICS if recorded is None else recorded
-    differs = [f"{name} {recorded.get(name)} (now {value})" for name, value in physics().items()
+    current = physics() if current is None else current
+    differs = [f"{name} {recorded.get(name)} (now {value})" for name, value in current.items()
                if recorded.get(name) != value]
     return "it was made under other physics: " + ", ".join(differs) if differs else None
 
@@ -282,6 +298,10 @@ class HLData:
     maps: EpisodeMaps
     observations: np.ndarray  # (N, 6) and actions (N, 2) of the dataset, indexed by `steps`
     actions: np.ndarray
+    # (N,) whether a step is in its goal tile and (N, 2) its goal target (goal_targets), in a
+    # world with goal points, where the LL aims at the goal point there whatever the option
+    at_goal: np.ndarray | None = None
+    goal_targets: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.episodes)
@@ -300,7 +320,8 @@ class HLData:
                   form: str = "relative"):
         """The LL terms of segments `index`, packed over their R real steps (no padding).
 
-        Returns the MLP inputs of `form` towards the sub-goal z_sg = start tile + direction of o,
+        Returns the MLP inputs of `form` towards the sub-goal z_sg = start tile + direction of o
+        (towards the goal point at a step in the goal tile of a world with goal points),
         (R, O, D) under every option o, or (R, D) under `options` (B,) alone; the actions (R, 2);
         and the batch row of each step (R,), for summing the steps of each segment.
         """
@@ -315,6 +336,12 @@ class HLData:
             features = towards_start[:, None] + shifts[None]
         else:
             features = towards_start + shifts[np.asarray(options)[rows]]
+        if self.at_goal is not None and self.at_goal[steps].any():
+            goal_rows = np.flatnonzero(self.at_goal[steps])
+            towards_goal = mlp_input(form, self.observations[steps[goal_rows]],
+                                     self.goal_targets[steps[goal_rows]], self.maps,
+                                     self.episodes[index][rows[goal_rows]])
+            features[goal_rows] = towards_goal[:, None] if options is None else towards_goal
         return features, self.actions[steps], rows
 
     def ll_statistics_inputs(self, form: str, segments: int = 10000) -> np.ndarray:
@@ -365,6 +392,9 @@ def hl_dataset(data: dict, gamma: float = 0.99, horizon: int = H) -> HLData:
     start_tiles = tiles_of(observations[starts, :2])
     end_states = next_observations[last]
     start_priors = _neighbours(maps.prior, start_tiles, DIRECTIONS, episodes)
+    targets = goal_targets(data)
+    at_goal = (None if targets is None
+               else (tiles_of(observations[:, :2]) == data["goals"]).all(axis=1))
     return HLData(
         starts=starts, lengths=lengths, episodes=episodes, start_states=observations[starts],
         end_states=end_states, start_tiles=start_tiles,
@@ -374,7 +404,7 @@ def hl_dataset(data: dict, gamma: float = 0.99, horizon: int = H) -> HLData:
         labels=heuristic_labels(start_tiles, tiles_of(end_states[:, :2]), episodes,
                                 start_priors),
         expert_options=data["expert_options"][starts], maps=maps, observations=observations,
-        actions=data["actions"])
+        actions=data["actions"], at_goal=at_goal, goal_targets=targets)
 
 
 def option_posterior(log_omega: torch.Tensor, log_likelihood: torch.Tensor) -> torch.Tensor:

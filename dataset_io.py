@@ -1,8 +1,9 @@
 """The datasets' files: the schema, writing, loading with validation, and Minari.
 
-A dataset is an .npz of the arrays of DATASET_SCHEMA and a `meta` JSON string (dataset_meta);
-load_dataset refuses one that breaks the schema, its episode structure, the built-in layouts or
-the world's physics. The same arrays go into and come back from the local Minari store
+A dataset is an .npz of the arrays of DATASET_SCHEMA (and, in a world with goal points, the
+optional GOAL_POINTS) and a `meta` JSON string (dataset_meta) that names its world; load_dataset
+refuses one of another world, or that breaks the schema, its episode structure, the world's
+layouts or its physics. The same arrays go into and come back from the local Minari store
 (save_minari, read_minari; `--dataset minari:NAME`). Schema, validation and Minari:
 docs/datasets.md.
 """
@@ -18,8 +19,8 @@ import numpy as np
 import torch
 
 from cli import check_writable, exit_with_error
-from common import (GRID, NUM_DATA_LAYOUTS, NUM_OPTIONS, T_MAX, H, layouts, physics,
-                    physics_mismatch, tiles_of)
+from common import GRID, NUM_OPTIONS, physics_mismatch, tiles_of
+from worlds import POINTMAZENAV, World
 
 
 # key: (dtype: "float32" exactly, or any "bool" / "integer" dtype, trailing shape, length given by
@@ -32,16 +33,20 @@ DATASET_SCHEMA = {
     "layouts": ("bool", (GRID, GRID), "E"), "layout_ids": ("integer", (), "E"),
     "expert_options": ("integer", (), "N"),
 }
+# the goal point of each transition in cell units, in a world whose goal is a point (PointMaze)
+GOAL_POINTS = ("goal_points", ("float32", (2,), "N"))
 DTYPE_KINDS = {"float32": "f", "bool": "b", "integer": "iu"}
 MINARI_PREFIX = "minari:"  # --dataset minari:NAME reads NAME from the local Minari store
 
 
-def dataset_meta(**fields) -> str:
+def dataset_meta(world: World = POINTMAZENAV, **fields) -> str:
     import gymnasium
     import mujoco
     versions = {"numpy": np.__version__, "torch": torch.__version__, "mujoco": mujoco.__version__,
                 "gymnasium": gymnasium.__version__}
-    return json.dumps({**fields, "T": T_MAX, "H": H, "physics": physics(), "versions": versions})
+    return json.dumps({**fields, "world": world.name, "T": world.episode_steps,
+                       "H": world.subgoal_horizon, "physics": world.physics(),
+                       "versions": versions})
 
 
 def save_dataset(path: str, data: dict) -> None:
@@ -66,9 +71,10 @@ def _read_npz(path: str) -> dict:
         raise ValueError(f"not a readable .npz file ({type(error).__name__}: {error})") from None
 
 
-def load_dataset(path: str) -> dict:
-    """Load and validate a dataset: an .npz file, or `minari:NAME` from the local Minari store
-    (see read_minari); any problem raises one ValueError naming the file and the problem."""
+def load_dataset(path: str, world: World = POINTMAZENAV) -> dict:
+    """Load and validate a dataset of `world`: an .npz file, or `minari:NAME` from the local
+    Minari store (see read_minari); any problem raises one ValueError naming the file and the
+    problem. A dataset that names no world is one of PointMazeNav-v0."""
     def fail(problem: str):
         raise ValueError(f"{path}: {problem}")
 
@@ -81,7 +87,8 @@ def load_dataset(path: str) -> dict:
     if missing:
         fail(f"missing keys {missing}")
     sizes = {"N": len(data["actions"]), "E": len(data["layout_ids"])}
-    for key, (dtype, shape, length) in DATASET_SCHEMA.items():
+    schema = {**DATASET_SCHEMA, **dict([GOAL_POINTS] if GOAL_POINTS[0] in data else [])}
+    for key, (dtype, shape, length) in schema.items():
         array = data[key]
         if (array.dtype != np.float32 if dtype == "float32"
                 else array.dtype.kind not in DTYPE_KINDS[dtype]):
@@ -94,7 +101,10 @@ def load_dataset(path: str) -> dict:
         data["meta"] = json.loads(str(data["meta"]))
     except json.JSONDecodeError:
         fail("'meta' is not a JSON string")
-    mismatch = physics_mismatch(data["meta"].get("physics"))
+    recorded = data["meta"].get("world", POINTMAZENAV.name)
+    if recorded != world.name:
+        fail(f"a dataset of the world {recorded}, this run is in {world.name} (--world)")
+    mismatch = physics_mismatch(data["meta"].get("physics"), world.physics())
     if mismatch:
         fail(f"{mismatch}: collect it again")
     n, e = sizes["N"], sizes["E"]
@@ -116,11 +126,11 @@ def load_dataset(path: str) -> dict:
         fail("goals change within an episode")
     if not (0 <= data["expert_options"]).all() or not (data["expert_options"] < NUM_OPTIONS).all():
         fail(f"expert_options must lie in 0..{NUM_OPTIONS - 1}")
-    layout_ids = data["layout_ids"]
-    if not ((0 <= layout_ids) & (layout_ids < 2 * NUM_DATA_LAYOUTS)).all():
-        fail(f"layout_ids must lie in 0..{2 * NUM_DATA_LAYOUTS - 1} (the built-in layouts), "
-             f"found {layout_ids[(layout_ids < 0) | (layout_ids >= 2 * NUM_DATA_LAYOUTS)][0]}")
-    differs = np.flatnonzero((data["layouts"] != layouts()[layout_ids]).any(axis=(1, 2)))
+    layout_ids, count = data["layout_ids"], len(world.layouts())
+    if not ((0 <= layout_ids) & (layout_ids < count)).all():
+        fail(f"layout_ids must lie in 0..{count - 1} (the world's layouts), "
+             f"found {layout_ids[(layout_ids < 0) | (layout_ids >= count)][0]}")
+    differs = np.flatnonzero((data["layouts"] != world.layouts()[layout_ids]).any(axis=(1, 2)))
     if len(differs):
         fail(f"layouts[{differs[0]}] is not the built-in layout {layout_ids[differs[0]]} that "
              f"layout_ids[{differs[0]}] names")
@@ -133,13 +143,18 @@ def load_dataset(path: str) -> dict:
     if len(on_wall):
         fail(f"goal {tuple(goals[on_wall[0]].tolist())} of episode {ids[on_wall[0]]} is a wall "
              "of its layout")
+    if GOAL_POINTS[0] in data:
+        outside = np.flatnonzero((tiles_of(data["goal_points"]) != goals).any(axis=1))
+        if len(outside):
+            fail(f"goal point {tuple(data['goal_points'][outside[0]].tolist())} of episode "
+                 f"{ids[outside[0]]} is not in its goal tile {tuple(goals[outside[0]].tolist())}")
     return data
 
 
-def load_dataset_or_exit(path: str) -> dict:
+def load_dataset_or_exit(path: str, world: World = POINTMAZENAV) -> dict:
     """load_dataset for a CLI: any problem is one line on stderr and exit status 2."""
     try:
-        return load_dataset(path)
+        return load_dataset(path, world)
     except ValueError as error:
         exit_with_error(str(error))
 

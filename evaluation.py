@@ -16,10 +16,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from common import (DIRECTIONS, NUM_OPTIONS, T_MAX, EpisodeMaps, H, PointMazeEnv, mlp_input,
-                    start_goal_pairs, tiles_of, vrn_input)
+from common import DIRECTIONS, NUM_OPTIONS, EpisodeMaps, H, mlp_input, tiles_of, vrn_input
 from networks import (BCQ_THRESHOLD, VRN, GaussianMLP, Network, bcq_allowed, constrained_argmax,
                       device_of, readout)
+from worlds import POINTMAZENAV, World
 
 # ----------------------------------------------------------------------------------------------
 # Policies
@@ -34,7 +34,8 @@ NOISE_STREAM = 7  # the sampled protocol's noise: np.random.default_rng([reset s
 class Policy:
     """The interface `rollout` drives: `reset` with the first batched observation, then `act`.
 
-    Observations are batched dicts: "state" (B, 6), "goal" (B, 2), "layout" (B, 25, 25). Under
+    Observations are batched dicts: "state" (B, 6), "goal" (B, 2), "layout" (B, 25, 25), and in
+    a world whose goal is a point within the goal tile (PointMaze) "goal_point" (B, 2). Under
     the "sampled" protocol, `action_noise` gives the standard normal noise of each step's actions,
     drawn for every row of the batch from a generator seeded at `reset`.
     """
@@ -61,7 +62,8 @@ class HierarchicalPolicy(Policy):
 
     A new HL action o is chosen from z^I when the agent's tile differs from the tile where the
     current HL action began, when H steps have passed, or at the episode start; the LL acts
-    towards the sub-goal tile z_sg = that tile + the direction of o.
+    towards the sub-goal tile z_sg = that tile + the direction of o; in the goal tile of a world
+    with goal points, towards the goal point instead (goal_targets).
     `choose_options(z_input) -> (B,) int` and `low_level(features, noise) -> (B, 2)` act on
     arrays: `features` the MLP input of form `mlp_input` (common.mlp_input), `noise` the
     protocol's action noise (None: act with the mean).
@@ -89,8 +91,17 @@ class HierarchicalPolicy(Policy):
             self.segment_steps[new] = 0
         self.segment_steps += 1
         subgoals = self.segment_tiles + DIRECTIONS[self.options]
+        if "goal_point" in obs:
+            at_goal = (tiles == obs["goal"]).all(axis=1)[:, None]
+            subgoals = np.where(at_goal, goal_targets(obs["goal_point"]), subgoals)
         features = mlp_input(self.mlp_input, states, subgoals, self.maps)
         return self.low_level(features, self.action_noise(len(states)))
+
+
+def goal_targets(goal_points: np.ndarray) -> np.ndarray:
+    """Goal points (cell units) as the target "tiles" of the MLP input, whose features aim at a
+    target tile's centre (tile + 0.5)."""
+    return np.asarray(goal_points, dtype=np.float32) - 0.5
 
 
 def as_tensor(array: np.ndarray | None, device: torch.device) -> torch.Tensor | None:
@@ -98,15 +109,17 @@ def as_tensor(array: np.ndarray | None, device: torch.device) -> torch.Tensor | 
 
 
 class FlatPolicy(Policy):
-    """A flat policy a = net(MLP input towards the goal[, z^I]): its mean, or a sample under the
-    sampled protocol (a deterministic net acts alike under both)."""
+    """A flat policy a = net(MLP input towards the goal tile, or the goal point where the world
+    has one[, z^I]): its mean, or a sample under the sampled protocol (a deterministic net acts
+    alike under both)."""
 
     def __init__(self, net: Network):
         self.net = net
 
     def act(self, obs: dict) -> np.ndarray:
         device = device_of(self.net)
-        features = mlp_input(self.net.mlp_input, obs["state"], obs["goal"], self.maps)
+        target = goal_targets(obs["goal_point"]) if "goal_point" in obs else obs["goal"]
+        features = mlp_input(self.net.mlp_input, obs["state"], target, self.maps)
         z = vrn_input(obs["state"], self.maps) if self.net.uses_vrn_input else None
         noise = self.action_noise(len(features))
         with torch.no_grad():
@@ -115,7 +128,7 @@ class FlatPolicy(Policy):
 
 
 def hierarchical_policy(hl: VRN, ll: GaussianMLP, imitation: VRN | None = None,
-                        threshold: float = BCQ_THRESHOLD) -> HierarchicalPolicy:
+                        threshold: float = BCQ_THRESHOLD, horizon: int = H) -> HierarchicalPolicy:
     """The Sect. 3.2 policy: HL = argmax of the VRN scores (constrained by an imitation model's
     Eq. (11) mask when given), LL = pi(a | s, z_sg), its mean or a sample (the protocol)."""
     def choose_options(z: np.ndarray) -> np.ndarray:
@@ -132,7 +145,7 @@ def hierarchical_policy(hl: VRN, ll: GaussianMLP, imitation: VRN | None = None,
             return ll.action(torch.as_tensor(features, device=device), None,
                              as_tensor(noise, device)).cpu().numpy()
 
-    return HierarchicalPolicy(choose_options, low_level, mlp_input=ll.mlp_input)
+    return HierarchicalPolicy(choose_options, low_level, horizon, ll.mlp_input)
 
 
 class PriorFollowingHL:
@@ -170,18 +183,20 @@ class Rollouts:
 
 
 def rollout(policy: Policy, episodes: list, seed: int, record: bool = False,
-            protocol: str = "mean") -> Rollouts:
-    """Run `episodes` [(layout id or 25 x 25 array, start_tile, goal_tile), ...] in lockstep.
+            protocol: str = "mean", world: World = POINTMAZENAV) -> Rollouts:
+    """Run `episodes` [(layout id or 25 x 25 array, start_tile, goal_tile), ...] of `world` in
+    lockstep, for at most its T steps.
 
     All envs step together with one batched `policy.act` per step; a finished env is not stepped
     again (its action is ignored). Episode k is reset with seed `seed + k`, and the policy with
     `protocol` and `seed` (the sampled protocol's noise). With `record`, the transitions are
-    kept, and the policy's `options` attribute, when it has one, as "options".
+    kept, and the policy's `options` attribute, when it has one, as "options"; in a world with
+    goal points, each episode's goal point as "goal_points".
     """
-    envs = [PointMazeEnv() for _ in episodes]
+    envs = world.make_envs(len(episodes))
     first = [env.reset(seed=seed + k, options={"layout": lay, "start": s, "goal": g})[0]
              for k, (env, (lay, s, g)) in enumerate(zip(envs, episodes))]
-    obs = {key: np.stack([o[key] for o in first]) for key in ("state", "goal", "layout")}
+    obs = {key: np.stack([o[key] for o in first]) for key in first[0]}
     obs["state"] = obs["state"].astype(np.float32)  # policies see the states a dataset stores
     policy.reset(obs, protocol, seed)
     n = len(envs)
@@ -189,12 +204,14 @@ def rollout(policy: Policy, episodes: list, seed: int, record: bool = False,
     successes = np.zeros(n, dtype=bool)
     lengths = np.zeros(n, dtype=np.int64)
     steps = []
-    for _ in range(T_MAX):
+    for _ in range(world.episode_steps):
         actions = np.clip(np.asarray(policy.act(obs), dtype=np.float32), -1.0, 1.0)
         states = obs["state"].copy()
         step = {"observations": obs["state"], "actions": actions, "active": active.copy()}
         if record and hasattr(policy, "options"):
             step["options"] = policy.options.copy()
+        if record and "goal_point" in obs:
+            step["goal_points"] = obs["goal_point"].astype(np.float32)
         for k in np.flatnonzero(active):
             next_obs, _, terminated, _, _ = envs[k].step(actions[k])
             states[k] = next_obs["state"]
@@ -216,31 +233,31 @@ def rollout(policy: Policy, episodes: list, seed: int, record: bool = False,
     return Rollouts(successes, lengths, transitions)
 
 
-def evaluation_episodes(setting: int, per_layout: int, seed: int) -> list:
-    """Sect. 5.4: `per_layout` rollouts on each of the setting's 12 layouts, pairs sampled."""
-    rng = np.random.default_rng([seed, setting])
-    by_layout: dict = {}
-    for lid, s, g in start_goal_pairs(setting):
-        by_layout.setdefault(lid, []).append((lid, s, g))
-    return [pairs[k] for pairs in by_layout.values()
-            for k in rng.choice(len(pairs), size=per_layout, replace=per_layout > len(pairs))]
+def evaluation_episodes(setting: int, per_layout: int, seed: int,
+                        world: World = POINTMAZENAV) -> list:
+    """Sect. 5.4: the episodes of one evaluation of `setting`; in PointMazeNav-v0 `per_layout`
+    rollouts on each of the setting's 12 layouts, pairs sampled (World.evaluation_episodes)."""
+    return world.evaluation_episodes(setting, per_layout, seed)
 
 
-def evaluate(policy: Policy, episodes: list, seed: int, protocol: str = "mean") -> dict:
+def evaluate(policy: Policy, episodes: list, seed: int, protocol: str = "mean",
+             world: World = POINTMAZENAV) -> dict:
     """Success rate, mean episode length and per-episode outcomes of `episodes` (see rollout)."""
-    result = rollout(policy, episodes, seed, protocol=protocol)
+    result = rollout(policy, episodes, seed, protocol=protocol, world=world)
     return {"success_rate": result.success_rate, "mean_length": float(result.lengths.mean()),
             "successes": result.successes.tolist(), "lengths": result.lengths.tolist()}
 
 
-def setting_episodes(setting: int, per_layout: int, seed: int) -> tuple[list, int]:
+def setting_episodes(setting: int, per_layout: int, seed: int,
+                     world: World = POINTMAZENAV) -> tuple[list, int]:
     """What `evaluate_settings(..., seed)` runs for one setting: its episodes and the reset seed."""
-    return evaluation_episodes(setting, per_layout, seed), seed + 1000 * setting
+    return evaluation_episodes(setting, per_layout, seed, world), seed + 1000 * setting
 
 
-def evaluate_settings(policy: Policy, per_layout: int, seed: int, protocol: str = "mean") -> dict:
+def evaluate_settings(policy: Policy, per_layout: int, seed: int, protocol: str = "mean",
+                      world: World = POINTMAZENAV) -> dict:
     """{setting: evaluate(...)} for the three settings, `per_layout` episodes per layout."""
-    return {s: evaluate(policy, *setting_episodes(s, per_layout, seed), protocol)
+    return {s: evaluate(policy, *setting_episodes(s, per_layout, seed, world), protocol, world)
             for s in (1, 2, 3)}
 
 

@@ -22,9 +22,12 @@ import torch
 from checkpoints import load_checkpoint_or_exit, policy_from_entry, save_checkpoint
 from cli import (AT_LEAST_1, NON_NEGATIVE, POSITIVE, UNIT, UNIT_OPEN_LOW, check_writable,
                  exit_with_error)
-from dataset_io import MINARI_PREFIX
+from dataset_io import MINARI_PREFIX, load_dataset_or_exit
 from evaluation import PROTOCOLS, Policy, eval_seed, evaluate_settings
 from networks import BCQ_THRESHOLD, VALUE_SCALE
+from worlds import DEFAULT_WORLD, World, get_world
+
+WorldName = Literal["pointmazenav", "pointmaze-large", "pointmaze-medium", "pointmaze-umaze"]
 
 
 @dataclass
@@ -35,6 +38,9 @@ class TrainArgs:
     dataset: str = "optimal.npz"
     """the dataset to learn from: an .npz (collect_data.py writes one), or minari:NAME from the
     local Minari store (export_minari.py)"""
+    world: WorldName = DEFAULT_WORLD
+    """the world of the dataset and of the evaluations: pointmazenav (PointMazeNav-v0) or a
+    Gymnasium-Robotics PointMaze maze (pip install -e ".[pointmaze]"; worlds.py)"""
     iterations: int = 10000
     """gradient steps"""
     batch_size: int = 256
@@ -46,7 +52,8 @@ class TrainArgs:
     eval_every: int = 2500
     """evaluate in the three settings every this many iterations (and at the end)"""
     eval_episodes: int = 10
-    """evaluation episodes per layout in each setting (12 layouts: 120 per setting)"""
+    """evaluation episodes per layout in each setting (12 layouts: 120 per setting; PointMaze
+    worlds run as many)"""
     out: str | None = None
     """run folder for checkpoint.pt and results.json (default: runs/ALGORITHM-DATASET-sSEED)"""
     overwrite: bool = False
@@ -86,8 +93,9 @@ class BCQArgs(VRNArgs):
     """HL segments per gradient step"""
     learning_rate: float = 3e-4
     """Adam learning rate alpha_BCQ"""
-    gamma: float = 0.99
-    """discount gamma of r^Z and gamma^Z (Eq. 5)"""
+    gamma: float | None = None
+    """discount gamma of r^Z and gamma^Z (Eq. 5), per env step (default: the world's, 0.99 in
+    PointMazeNav-v0)"""
     tau: float = 0.005
     """Polyak rate of the target network, every step (Alg. 2, l. 17)"""
     threshold: float = BCQ_THRESHOLD
@@ -105,6 +113,24 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
+def world_of(args: TrainArgs) -> World:
+    """The world of --world; a PointMaze world without gymnasium-robotics exits in one line."""
+    try:
+        return get_world(args.world)
+    except ImportError as error:
+        exit_with_error(f"--world {args.world}: {error}")
+
+
+def load_training_data(args: TrainArgs) -> dict:
+    """The dataset of --dataset, of the world of --world (a mismatch exits in one line)."""
+    return load_dataset_or_exit(args.dataset, world_of(args))
+
+
+def discount(args) -> float:
+    """--gamma, or the world's discount per step."""
+    return world_of(args).gamma if args.gamma is None else args.gamma
+
+
 def train_device(args: TrainArgs) -> torch.device:
     if args.cuda and not torch.cuda.is_available():
         exit_with_error("--cuda given but no CUDA device is available")
@@ -116,7 +142,7 @@ def eval_policy_settings(policy: Policy, args: TrainArgs) -> dict:
     both protocols."""
     return {protocol: {f"setting_{s}": r["success_rate"] for s, r in
                        evaluate_settings(policy, args.eval_episodes, eval_seed(args.seed),
-                                         protocol).items()}
+                                         protocol, world_of(args)).items()}
             for protocol in PROTOCOLS}
 
 
@@ -124,8 +150,9 @@ def eval_only(args: TrainArgs, algorithms) -> None:
     """--eval-only: evaluate a checkpoint of one of `algorithms` and print its success rates."""
     if args.checkpoint is None:
         exit_with_error("--eval-only needs --checkpoint PATH")
-    checkpoint = load_checkpoint_or_exit(args.checkpoint, algorithms)
-    rates = eval_policy_settings(policy_from_entry(checkpoint["policy"]), args)
+    world = world_of(args)
+    checkpoint = load_checkpoint_or_exit(args.checkpoint, algorithms, world)
+    rates = eval_policy_settings(policy_from_entry(checkpoint["policy"], world), args)
     print(json.dumps({"checkpoint": args.checkpoint, "success_rate": rates}))
 
 
@@ -171,6 +198,7 @@ class Run:
 
     def __init__(self, algorithm: str, args: TrainArgs):
         self.algorithm, self.args, self.start = algorithm, args, time.time()
+        self.world = world_of(args)
         self.out = run_folder(algorithm, args)
         self.opened, self.writer = False, None
         self.curve: list = []
@@ -196,7 +224,7 @@ class Run:
     def evaluate(self, iteration: int, policy_entry: dict) -> dict:
         """Evaluate the policy of `policy_entry` (as a checkpoint reloads it) under both
         protocols; a new best under a protocol is saved to best_PROTOCOL.pt."""
-        rates = eval_policy_settings(policy_from_entry(policy_entry), self.args)
+        rates = eval_policy_settings(policy_from_entry(policy_entry, self.world), self.args)
         self.curve.append({"iteration": iteration, **rates})
         self._open()
         for protocol in PROTOCOLS:
@@ -204,7 +232,8 @@ class Run:
                                  for k, r in rates[protocol].items()})
             if best_evaluation(self.curve, protocol)["iteration"] == iteration:
                 save_checkpoint(os.path.join(self.out, f"best_{protocol}.pt"), self.algorithm,
-                                self.args, policy_entry, iteration=iteration, protocol=protocol)
+                                self.args, policy_entry, self.world, iteration=iteration,
+                                protocol=protocol)
         from tqdm import tqdm
         tqdm.write(f"[{self.algorithm}] iteration {iteration}: success " + ", ".join(
             f"{protocol} " + " ".join(f"s{k[-1]}={r:.3f}" for k, r in rates[protocol].items())
@@ -217,14 +246,14 @@ class Run:
         if not self.curve:
             raise RuntimeError("finish() before any evaluation")
         save_checkpoint(os.path.join(self.out, "checkpoint.pt"), self.algorithm, self.args,
-                        policy_entry)
+                        policy_entry, self.world)
         protocols = {}
         for protocol in PROTOCOLS:
             best = best_evaluation(self.curve, protocol)
             protocols[protocol] = {"best": best[protocol], "best_iteration": best["iteration"],
                                    "last": self.curve[-1][protocol]}
         results = {"algorithm": self.algorithm, "dataset": self.args.dataset, "seed": self.args.seed,
-                   "mlp_input": self.args.mlp_input, **protocols, "curve": self.curve,
+                   "world": self.world.name, "mlp_input": self.args.mlp_input, **protocols, "curve": self.curve,
                    "wall_time_s": round(time.time() - self.start, 1), **extra}
         tmp = os.path.join(self.out, "results.json.tmp")
         with open(tmp, "w") as f:

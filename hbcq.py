@@ -24,7 +24,6 @@ from tqdm import trange
 import checkpoints
 import cli
 import common
-import dataset_io
 import harness
 import networks
 
@@ -65,7 +64,8 @@ def main(args: Args) -> None:
          else networks.VRN(residual=args.vrn_residual)).to(device).train()
     target = copy.deepcopy(q).requires_grad_(False)
     imitation = networks.VRN(residual=args.vrn_residual).to(device)
-    segments = common.hl_dataset(dataset_io.load_dataset_or_exit(args.dataset), args.gamma)
+    segments = common.hl_dataset(harness.load_training_data(args), harness.discount(args),
+                                 harness.world_of(args).subgoal_horizon)
     labels = torch.as_tensor(segments.labels, device=device)
 
     optimizer = torch.optim.Adam([*q.parameters(), *imitation.parameters()], lr=args.learning_rate)

@@ -23,7 +23,6 @@ from tqdm import trange
 import checkpoints
 import cli
 import common
-import dataset_io
 import harness
 import networks
 
@@ -62,7 +61,8 @@ def main(args: Args) -> None:
     run = harness.Run(ALGORITHM, args)
     harness.seed_everything(args.seed)
     device = harness.train_device(args)
-    segments = common.hl_dataset(dataset_io.load_dataset_or_exit(args.dataset))
+    segments = common.hl_dataset(harness.load_training_data(args),
+                                 horizon=harness.world_of(args).subgoal_horizon)
 
     hl = networks.VRN(residual=args.vrn_residual).to(device)
     ll = networks.GaussianMLP(mlp_input=args.mlp_input)

@@ -25,7 +25,6 @@ from tqdm import tqdm, trange
 import checkpoints
 import cli
 import common
-import dataset_io
 import evaluation
 import harness
 import networks
@@ -90,7 +89,8 @@ def main(args: Args) -> None:
     else:
         entry = checkpoints.hierarchical_entry_or_exit(args.init, {"hhim"}, args, "--init")
         hl, ll = networks.build_network(entry["hl"]), networks.build_network(entry["ll"])
-    segments = common.hl_dataset(dataset_io.load_dataset_or_exit(args.dataset))
+    segments = common.hl_dataset(harness.load_training_data(args),
+                                 horizon=harness.world_of(args).subgoal_horizon)
     if args.init is None:
         ll.fit_input(segments.ll_statistics_inputs(args.mlp_input))
     hl, ll = hl.to(device).train(), ll.to(device).train()

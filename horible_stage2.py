@@ -26,7 +26,6 @@ from tqdm import trange
 import checkpoints
 import cli
 import common
-import dataset_io
 import harness
 import networks
 
@@ -65,7 +64,8 @@ def main(args: Args) -> None:
     ll = networks.build_network(entry["ll"]).to(device).requires_grad_(False)
     q = networks.build_network(entry["hl"]).to(device).train()  # Alg. 2, l. 12: phi <- phi^D
     target = copy.deepcopy(q).requires_grad_(False)  # phi_target <- phi^D
-    segments = common.hl_dataset(dataset_io.load_dataset_or_exit(args.dataset), args.gamma)
+    segments = common.hl_dataset(harness.load_training_data(args), harness.discount(args),
+                                 harness.world_of(args).subgoal_horizon)
     posteriors = torch.as_tensor(common.segment_posteriors(  # Alg. 2, l. 13: Eq. (4), Theta^D
         omega, ll, segments, np.arange(len(segments)), desc="posteriors p(o | D)"), device=device)
 

@@ -24,7 +24,6 @@ from tqdm import trange
 import checkpoints
 import cli
 import common
-import dataset_io
 import harness
 import networks
 
@@ -38,8 +37,8 @@ class Args(harness.TrainArgs):
                               "alpha": cli.NON_NEGATIVE}
     learning_rate: float = 3e-4
     """Adam learning rate of actor and critics"""
-    gamma: float = 0.99
-    """discount factor"""
+    gamma: float | None = None
+    """discount factor per env step (default: the world's, 0.99 in PointMazeNav-v0)"""
     tau: float = 0.005
     """Polyak rate of the target networks"""
     policy_noise: float = 0.2
@@ -70,7 +69,7 @@ class TD3BC:
     """Actor, twin critic, their targets and optimisers; `update` is one TD3+BC iteration."""
 
     def __init__(self, args: Args, feature_mean: torch.Tensor, feature_std: torch.Tensor):
-        self.args = args
+        self.args, self.gamma = args, harness.discount(args)
         self.actor = networks.DeterministicMLP(mlp_input=args.mlp_input).to(feature_mean.device)
         self.actor.feature_mean.copy_(feature_mean)
         self.actor.feature_std.copy_(feature_std)
@@ -87,7 +86,7 @@ class TD3BC:
                 -args.noise_clip, args.noise_clip)
             next_actions = (self.actor_target(batch["next_features"]) + noise).clamp(-1.0, 1.0)
             target_q = torch.min(*self.critic_target(batch["next_features"], next_actions))
-            target_q = batch["rewards"] + args.gamma * batch["not_dones"] * target_q
+            target_q = batch["rewards"] + self.gamma * batch["not_dones"] * target_q
         q1, q2 = self.critic(batch["features"], batch["actions"])
         critic_loss = F.mse_loss(q1, target_q) + F.mse_loss(q2, target_q)
         self.critic_optimizer.zero_grad()
@@ -114,10 +113,11 @@ def main(args: Args) -> None:
     run = harness.Run("td3_bc", args)
     harness.seed_everything(args.seed)
     device = harness.train_device(args)
-    data = dataset_io.load_dataset_or_exit(args.dataset)
+    data = harness.load_training_data(args)
     maps = common.dataset_maps(data)
     features, next_features = (
-        common.mlp_input(args.mlp_input, data[key], data["goals"], maps, data["episode_ids"])
+        common.mlp_input(args.mlp_input, data[key], common.flat_targets(data), maps,
+                         data["episode_ids"])
         for key in ("observations", "next_observations"))
     tensors = {k: torch.as_tensor(v, device=device) for k, v in {
         "features": features, "next_features": next_features, "actions": data["actions"],

@@ -125,7 +125,7 @@ def main(args: Args) -> dict:
     out = harness.run_folder("q_fit", args)
     checkpoints.stage1_entry_or_exit(args)  # refused before any work
     data = dataset_io.load_dataset_or_exit(args.dataset)
-    segments = common.hl_dataset(data, args.gamma)
+    segments = common.hl_dataset(data, harness.discount(args))
     _, held_out = holdout_split(segments, args.holdout_episodes)
     os.makedirs(out, exist_ok=True)
     train_path = os.path.join(out, "train.npz")

@@ -254,6 +254,7 @@ def tiny_run(tmp_path_factory):
 # (float64), setting-1 success of each checkpoint and of the final one. Recorded with torch
 # 2.13.0+cpu and mujoco 4.1.0 (one torch thread, as the tests run); other versions skip the test.
 TINY_FIGURES_VERSIONS = {"torch": "2.13.0+cpu", "mujoco": "4.1.0"}
+TINY_FIGURES_CPU = "AVX512"  # torch.backends.cpu.get_cpu_capability() of the recording machine
 TINY_FIGURES = {
     "checkpoint_0001200.pt": {"hl": [42.89881441636476, 711.8416185364629],
                               "ll": [-9.760418076989481, 1031.1257496906683]},
@@ -271,6 +272,9 @@ def test_tiny_run_gives_the_figures_of_the_code_before_the_split(tiny_run):
     versions = {"torch": torch.__version__, "mujoco": mujoco.__version__}
     if versions != TINY_FIGURES_VERSIONS:
         pytest.skip(f"recorded under {TINY_FIGURES_VERSIONS}, this is {versions}")
+    if torch.backends.cpu.get_cpu_capability() != TINY_FIGURES_CPU:
+        pytest.skip(f"recorded on a CPU with {TINY_FIGURES_CPU} (torch's kernels round "
+                    f"differently), this one has {torch.backends.cpu.get_cpu_capability()}")
     out, _ = tiny_run
     for name in ("checkpoint_0001200.pt", "checkpoint_final.pt"):
         policy = checkpoints.load_checkpoint(str(out / name))["policy"]

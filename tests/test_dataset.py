@@ -273,7 +273,7 @@ COLLECTED_CASES = {
         lambda d: _replace(d, "next_observations", d["next_observations"].astype(np.float16)),
         r"'next_observations' has dtype float16, expected float32"),
     "layout id 24": (lambda d: _set(d, "layout_ids", 5, 24),
-                     r"layout_ids must lie in 0\.\.23 \(the built-in layouts\), found 24"),
+                     r"layout_ids must lie in 0\.\.23 \(the world's layouts\), found 24"),
     "layout id -1": (lambda d: _set(d, "layout_ids", 0, -1), r"layout_ids must lie in 0\.\.23.*-1"),
     "layout of another id": (
         lambda d: _set(d, "layouts", 7, common.layouts()[(d["layout_ids"][7] + 1) % 24]),

@@ -72,7 +72,7 @@ BAD_NUMBERS = [
     (hbcq, ["--tau", "2"], "--tau 2.0: must be in (0, 1]"),
     (hbcq, ["--batch-size", "-64"], "--batch-size -64: must be >= 1"),
     (collect_data, ["--rollouts-per-pair", "0"], "--rollouts-per-pair 0: must be >= 1"),
-    (collect_data, ["--pairs-per-layout", "26"], "--pairs-per-layout 26: must be in [1, 25]"),
+    (collect_data, ["--pairs-per-layout", "0"], "--pairs-per-layout 0: must be >= 1"),
     (collect_data, ["--batch", "0"], "--batch 0: must be >= 1"),
     (collect_data, ["--eval-episodes", "-1"], "--eval-episodes -1: must be >= 0"),
     (plot_options, ["--checkpoint", "x.pt", "--steps", "0"], "--steps 0: must be >= 1"),

@@ -84,7 +84,7 @@ def test_a_tampered_minari_dataset_goes_through_the_same_validation(store, tiny_
     minari.load_dataset("horible/tampered-v0").storage.update_episode_metadata(
         [{"layout_id": 30}], [2])
     with pytest.raises(ValueError, match=r"^minari:horible/tampered-v0: layout_ids must lie in "
-                                         r"0\.\.23 \(the built-in layouts\), found 30$"):
+                                         r"0\.\.23 \(the world's layouts\), found 30$"):
         dataset_io.load_dataset("minari:horible/tampered-v0")
 
 

@@ -4,13 +4,15 @@ imitation) and horible_stage2.py (refinement, from a horible_stage1.py run over 
 Each runs in process with a fixed seed on the tiny dataset (bc twice: both runs must end with
 identical checkpoint weights and identical learning curves). The figures of these runs are held
 against FIGURES: those of the same runs made with the code before common.py was split into
-modules, so that the split is shown to change no number. A run's weights enter as the sum and
+modules and before the world interface (worlds.py), so that neither is shown to change a number
+of PointMazeNav-v0. A run's weights enter as the sum and
 the sum of absolute values of each network's weights (float64), held to a relative tolerance of
 1e-6; the curves' success rates to one episode of the 12 per setting (1/12), so that a machine
 whose float rounding differs in the last bits (it can flip a borderline episode of a rollout) does
 not fail them. FIGURES were recorded with torch 2.13.0+cpu and mujoco 4.1.0 on the project's 2-core
-machine with one torch thread (as the tests run); under other torch or mujoco versions the
-comparison with FIGURES is skipped (bc's twice-with-the-same-seed check still runs).
+machines with one torch thread (as the tests run), once per torch CPU capability (AVX512, AVX2);
+under other versions or another capability the comparison with FIGURES is skipped (bc's
+twice-with-the-same-seed check still runs).
 """
 
 import json
@@ -27,47 +29,90 @@ FLAT = ["--iterations", "30", "--eval-every", "15", "--batch-size", "32"]
 HIERARCHICAL = ["--iterations", "20", "--eval-every", "10", "--batch-size", "16"]
 
 FIGURES_VERSIONS = {"torch": "2.13.0+cpu", "mujoco": "4.1.0"}
-# recorded with the code before the split of common.py, on the tiny dataset
+# per torch CPU capability (its kernels round differently, and the tiny dataset is collected
+# by rollouts), recorded with the code before the split of common.py and before worlds.py
 FIGURES = {
-    "bc": {
-        "weights": {"net": [-17.414230698047504, 2642.809116501784]},
-        "curve": [
-            {"iteration": 15, "setting_1": 0.0, "setting_2": 0.0, "setting_3": 0.0},
-            {"iteration": 30, "setting_1": 0.0, "setting_2": 0.0, "setting_3": 0.0},
-        ],
-    },
-    "hhim": {
-        "weights": {
-            "hl": [-8.590881472016918, 676.4824932654592],
-            "ll": [6.689267511430444, 2650.085656823654],
+    "AVX512": {
+        "bc": {
+            "weights": {"net": [-17.414230698047504, 2642.809116501784]},
+            "curve": [
+                {"iteration": 15, "setting_1": 0.0, "setting_2": 0.0, "setting_3": 0.0},
+                {"iteration": 30, "setting_1": 0.0, "setting_2": 0.0, "setting_3": 0.0},
+            ],
         },
-        "curve": [
-            {"iteration": 10, "setting_1": 0.0, "setting_2": 0.0, "setting_3": 0.08333333333333333},
-            {"iteration": 20, "setting_1": 0.0, "setting_2": 0.0, "setting_3": 0.16666666666666666},
-        ],
-    },
-    "horible_stage1": {
-        "weights": {
-            "hl": [-5.518107498688096, 678.3754037791609],
-            "ll": [56.14067049328423, 2659.115237998313],
+        "hhim": {
+            "weights": {
+                "hl": [-8.590881472016918, 676.4824932654592],
+                "ll": [6.689267511430444, 2650.085656823654],
+            },
+            "curve": [
+                {"iteration": 10, "setting_1": 0.0, "setting_2": 0.0, "setting_3": 0.08333333333333333},
+                {"iteration": 20, "setting_1": 0.0, "setting_2": 0.0, "setting_3": 0.16666666666666666},
+            ],
         },
-        "curve": [
-            {"iteration": 10, "setting_1": 0.0, "setting_2": 0.16666666666666666,
-             "setting_3": 0.08333333333333333},
-            {"iteration": 20, "setting_1": 0.08333333333333333, "setting_2": 0.0, "setting_3": 0.0},
-        ],
-    },
-    "horible_stage2": {
-        "weights": {
-            "hl": [-0.7112482336797257, 679.3017935380467],
-            "ll": [56.14067049328423, 2659.115237998313],
-            "imitation": [-5.518107498688096, 678.3754037791609],
+        "horible_stage1": {
+            "weights": {
+                "hl": [-5.518107498688096, 678.3754037791609],
+                "ll": [56.14067049328423, 2659.115237998313],
+            },
+            "curve": [
+                {"iteration": 10, "setting_1": 0.0, "setting_2": 0.16666666666666666,
+                 "setting_3": 0.08333333333333333},
+                {"iteration": 20, "setting_1": 0.08333333333333333, "setting_2": 0.0, "setting_3": 0.0},
+            ],
         },
-        "curve": [
-            {"iteration": 10, "setting_1": 0.0, "setting_2": 0.0, "setting_3": 0.0},
-            {"iteration": 20, "setting_1": 0.08333333333333333, "setting_2": 0.0, "setting_3": 0.0},
-        ],
+        "horible_stage2": {
+            "weights": {
+                "hl": [-0.7112482336797257, 679.3017935380467],
+                "ll": [56.14067049328423, 2659.115237998313],
+                "imitation": [-5.518107498688096, 678.3754037791609],
+            },
+            "curve": [
+                {"iteration": 10, "setting_1": 0.0, "setting_2": 0.0, "setting_3": 0.0},
+                {"iteration": 20, "setting_1": 0.08333333333333333, "setting_2": 0.0, "setting_3": 0.0},
+            ],
+        },
     },
+    "AVX2": {'bc': {'weights': {'net': [-10.496293873761715, 2644.4172337224873]},
+            'curve': [{'iteration': 15,
+                       'setting_1': 0.0,
+                       'setting_2': 0.08333333333333333,
+                       'setting_3': 0.0},
+                      {'iteration': 30,
+                       'setting_1': 0.25,
+                       'setting_2': 0.08333333333333333,
+                       'setting_3': 0.25}]},
+     'hhim': {'weights': {'hl': [-10.396678770743165, 675.9106298215083],
+                          'll': [8.191915955826516, 2650.072783353852]},
+              'curve': [{'iteration': 10,
+                         'setting_1': 0.0,
+                         'setting_2': 0.0,
+                         'setting_3': 0.16666666666666666},
+                        {'iteration': 20,
+                         'setting_1': 0.0,
+                         'setting_2': 0.0,
+                         'setting_3': 0.08333333333333333}]},
+     'horible_stage1': {'weights': {'hl': [-6.6812982958635985, 677.4946178394694],
+                                    'll': [60.095483793985295, 2659.164793255405]},
+                        'curve': [{'iteration': 10,
+                                   'setting_1': 0.08333333333333333,
+                                   'setting_2': 0.0,
+                                   'setting_3': 0.08333333333333333},
+                                  {'iteration': 20,
+                                   'setting_1': 0.08333333333333333,
+                                   'setting_2': 0.0,
+                                   'setting_3': 0.08333333333333333}]},
+     'horible_stage2': {'weights': {'hl': [-0.28494842396321474, 678.7201583685455],
+                                    'll': [60.095483793985295, 2659.164793255405],
+                                    'imitation': [-6.6812982958635985, 677.4946178394694]},
+                        'curve': [{'iteration': 10,
+                                   'setting_1': 0.08333333333333333,
+                                   'setting_2': 0.0,
+                                   'setting_3': 0.08333333333333333},
+                                  {'iteration': 20,
+                                   'setting_1': 0.08333333333333333,
+                                   'setting_2': 0.0,
+                                   'setting_3': 0.08333333333333333}]}},
 }
 
 
@@ -116,7 +161,11 @@ def test_the_figures_are_those_of_the_code_before_the_split(runs, script):
     versions = {"torch": torch.__version__, "mujoco": mujoco.__version__}
     if versions != FIGURES_VERSIONS:
         pytest.skip(f"FIGURES were recorded under {FIGURES_VERSIONS}, this is {versions}")
-    got, recorded = runs[script][0], FIGURES[script]
+    capability = torch.backends.cpu.get_cpu_capability()
+    if capability not in FIGURES:
+        pytest.skip(f"FIGURES were recorded on CPUs with {sorted(FIGURES)}, this one has "
+                    f"{capability}")
+    got, recorded = runs[script][0], FIGURES[capability][script]
     assert set(got["weights"]) == set(recorded["weights"])
     for key, sums in recorded["weights"].items():
         assert got["weights"][key] == pytest.approx(sums, rel=1e-6), key
