@@ -50,7 +50,7 @@ class Args:
     RANGES: ClassVar[dict] = {"rollouts_per_pair": cli.AT_LEAST_1,
                               "pairs_per_layout": cli.AT_LEAST_1, "seed": cli.NON_NEGATIVE,
                               "batch": cli.AT_LEAST_1, "eval_episodes": cli.NON_NEGATIVE}
-    world: harness.WorldName = worlds.DEFAULT_WORLD
+    world: worlds.WorldName = worlds.DEFAULT_WORLD
     """the world to collect in: pointmazenav (PointMazeNav-v0) or a Gymnasium-Robotics PointMaze
     maze, where the collector is the scripted waypoint controller"""
     quality: Literal["optimal", "mediocre"] = "optimal"
@@ -184,23 +184,19 @@ def collect(args: Args) -> dict:
     world = worlds.get_world(args.world)
     own = world is worlds.POINTMAZENAV
     rollouts = args.rollouts_per_pair or (20 if own else 6)
-    by_layout: dict = {}
-    for pair in world.pairs(1):
-        by_layout.setdefault(pair[0], []).append(pair)
-    episodes = [pair for pairs in by_layout.values() for pair in pairs[:args.pairs_per_layout]
-                for _ in range(rollouts)]
+    episodes = [pair for pairs in worlds.pairs_by_layout(world.pairs(1)).values()
+                for pair in pairs[:args.pairs_per_layout] for _ in range(rollouts)]
     path = collector_path(args)
     policy = collecting_policy(path, args.quality, args.seed, world)
-    parts: dict = {k: [] for k in ("observations", "actions", "next_observations", "terminals",
-                                   "options", *([] if own else ["goal_points"]))}
+    parts: dict = {}  # per recorded key (rollout's transitions) the per-episode arrays
     successes, layout_ids, goals = [], [], []
     with tqdm(total=len(episodes), desc=f"collect {args.quality}", unit="ep") as bar:
         for start in range(0, len(episodes), args.batch):
             chunk = episodes[start:start + args.batch]
             result = evaluation.rollout(policy, chunk, seed=args.seed * 10**6 + start,
                                         record=True, world=world)
-            for key in parts:
-                parts[key].extend(result.transitions[key])
+            for key, arrays in result.transitions.items():
+                parts.setdefault(key, []).extend(arrays)
             successes.extend(result.successes.tolist())
             layout_ids.extend(lid for lid, _, _ in chunk)
             goals.extend(g for _, _, g in chunk)
@@ -224,11 +220,11 @@ def collect(args: Args) -> dict:
         "layout_ids": layout_ids,
         "expert_options": np.concatenate(parts["options"]).astype(np.int64),
         "meta": {"quality": args.quality, "seed": args.seed,
-                 "dt": env_pointmaze.TIMESTEP * env_pointmaze.FRAME_SKIP if own else 0.01,
+                 "dt": world.physics()["TIMESTEP"] * world.physics()["FRAME_SKIP"],
                  "collector": path if path == "scripted" else os.path.relpath(path),
                  "collector_sha256": None if path == "scripted" else checkpoints.sha256(path)},
     }
-    if not own:
+    if "goal_points" in parts:  # a world with goal points records them
         data["goal_points"] = np.concatenate(parts["goal_points"])
     return data
 

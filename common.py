@@ -223,18 +223,16 @@ def mlp_input(form: str, states: np.ndarray, target_tiles: np.ndarray, maps: Epi
     return features(states, target_tiles, maps, episodes)
 
 
-def goal_targets(data: dict) -> np.ndarray | None:
-    """(N, 2) the goal point of each transition as a target "tile" of the MLP input (the point
-    less 0.5, since the features aim at a target tile's centre), in a dataset of a world with goal
-    points (PointMaze, the optional key "goal_points"); None in one without."""
-    return None if "goal_points" not in data else data["goal_points"] - np.float32(0.5)
+def point_targets(goal_points: np.ndarray) -> np.ndarray:
+    """Goal points (cell units, PointMaze) as target "tiles" of the MLP input: the point less 0.5,
+    since the features aim at a target tile's centre (tile + 0.5)."""
+    return np.asarray(goal_points, dtype=np.float32) - np.float32(0.5)
 
 
 def flat_targets(data: dict) -> np.ndarray:
     """The target of each transition's flat-policy input: the goal point where the dataset has
-    goal points (goal_targets), else the goal tile."""
-    targets = goal_targets(data)
-    return data["goals"] if targets is None else targets
+    goal points (the optional key "goal_points"), else the goal tile."""
+    return point_targets(data["goal_points"]) if "goal_points" in data else data["goals"]
 
 
 def episode_goals(data: dict) -> np.ndarray:
@@ -298,8 +296,8 @@ class HLData:
     maps: EpisodeMaps
     observations: np.ndarray  # (N, 6) and actions (N, 2) of the dataset, indexed by `steps`
     actions: np.ndarray
-    # (N,) whether a step is in its goal tile and (N, 2) its goal target (goal_targets), in a
-    # world with goal points, where the LL aims at the goal point there whatever the option
+    # (N,) whether a step is in its goal tile and (N, 2) its goal point as a target (point_targets),
+    # in a world with goal points, where the LL aims at the goal point there whatever the option
     at_goal: np.ndarray | None = None
     goal_targets: np.ndarray | None = None
 
@@ -336,8 +334,8 @@ class HLData:
             features = towards_start[:, None] + shifts[None]
         else:
             features = towards_start + shifts[np.asarray(options)[rows]]
-        if self.at_goal is not None and self.at_goal[steps].any():
-            goal_rows = np.flatnonzero(self.at_goal[steps])
+        goal_rows = [] if self.at_goal is None else np.flatnonzero(self.at_goal[steps])
+        if len(goal_rows):
             towards_goal = mlp_input(form, self.observations[steps[goal_rows]],
                                      self.goal_targets[steps[goal_rows]], self.maps,
                                      self.episodes[index][rows[goal_rows]])
@@ -379,7 +377,8 @@ def hl_dataset(data: dict, gamma: float = 0.99, horizon: int = H) -> HLData:
     """Alg. 2, stage 0 (Sect. 4.2): segments (Alg. 1), z^I at both ends, r^Z, gamma^Z, d."""
     observations, next_observations = data["observations"], data["next_observations"]
     ends = data["terminals"] | data["timeouts"]
-    starts = hl_segments(tiles_of(observations[:, :2]), ends, horizon)
+    tiles = tiles_of(observations[:, :2])
+    starts = hl_segments(tiles, ends, horizon)
     bounds = np.append(starts, len(observations))
     lengths = np.diff(bounds)
     offsets = np.arange(horizon)
@@ -389,12 +388,12 @@ def hl_dataset(data: dict, gamma: float = 0.99, horizon: int = H) -> HLData:
     discount_powers = np.where(mask, gamma ** offsets[None], 0.0)
     episodes = data["episode_ids"][starts]
     maps = dataset_maps(data)
-    start_tiles = tiles_of(observations[starts, :2])
+    start_tiles = tiles[starts]
     end_states = next_observations[last]
     start_priors = _neighbours(maps.prior, start_tiles, DIRECTIONS, episodes)
-    targets = goal_targets(data)
-    at_goal = (None if targets is None
-               else (tiles_of(observations[:, :2]) == data["goals"]).all(axis=1))
+    has_points = "goal_points" in data
+    targets = point_targets(data["goal_points"]) if has_points else None
+    at_goal = (tiles == data["goals"]).all(axis=1) if has_points else None
     return HLData(
         starts=starts, lengths=lengths, episodes=episodes, start_states=observations[starts],
         end_states=end_states, start_tiles=start_tiles,

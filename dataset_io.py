@@ -1,7 +1,7 @@
 """The datasets' files: the schema, writing, loading with validation, and Minari.
 
 A dataset is an .npz of the arrays of DATASET_SCHEMA (and, in a world with goal points, the
-optional GOAL_POINTS) and a `meta` JSON string (dataset_meta) that names its world; load_dataset
+optional "goal_points" of OPTIONAL_SCHEMA) and a `meta` JSON string (dataset_meta) that names its world; load_dataset
 refuses one of another world, or that breaks the schema, its episode structure, the world's
 layouts or its physics. The same arrays go into and come back from the local Minari store
 (save_minari, read_minari; `--dataset minari:NAME`). Schema, validation and Minari:
@@ -33,8 +33,9 @@ DATASET_SCHEMA = {
     "layouts": ("bool", (GRID, GRID), "E"), "layout_ids": ("integer", (), "E"),
     "expert_options": ("integer", (), "N"),
 }
-# the goal point of each transition in cell units, in a world whose goal is a point (PointMaze)
-GOAL_POINTS = ("goal_points", ("float32", (2,), "N"))
+# keys that a dataset may hold, as DATASET_SCHEMA: "goal_points", the goal point of each
+# transition in cell units, in a world whose goal is a point (PointMaze)
+OPTIONAL_SCHEMA = {"goal_points": ("float32", (2,), "N")}
 DTYPE_KINDS = {"float32": "f", "bool": "b", "integer": "iu"}
 MINARI_PREFIX = "minari:"  # --dataset minari:NAME reads NAME from the local Minari store
 
@@ -87,7 +88,7 @@ def load_dataset(path: str, world: World = POINTMAZENAV) -> dict:
     if missing:
         fail(f"missing keys {missing}")
     sizes = {"N": len(data["actions"]), "E": len(data["layout_ids"])}
-    schema = {**DATASET_SCHEMA, **dict([GOAL_POINTS] if GOAL_POINTS[0] in data else [])}
+    schema = {**DATASET_SCHEMA, **{k: v for k, v in OPTIONAL_SCHEMA.items() if k in data}}
     for key, (dtype, shape, length) in schema.items():
         array = data[key]
         if (array.dtype != np.float32 if dtype == "float32"
@@ -143,7 +144,7 @@ def load_dataset(path: str, world: World = POINTMAZENAV) -> dict:
     if len(on_wall):
         fail(f"goal {tuple(goals[on_wall[0]].tolist())} of episode {ids[on_wall[0]]} is a wall "
              "of its layout")
-    if GOAL_POINTS[0] in data:
+    if "goal_points" in data:
         outside = np.flatnonzero((tiles_of(data["goal_points"]) != goals).any(axis=1))
         if len(outside):
             fail(f"goal point {tuple(data['goal_points'][outside[0]].tolist())} of episode "

@@ -125,6 +125,13 @@ def layouts() -> np.ndarray:
     return _layouts()
 
 
+def check_free_tiles(layout: np.ndarray, **tiles) -> None:
+    """Raise ValueError naming the first of `tiles` (name=tile) that is off the grid or a wall."""
+    for name, tile in tiles.items():
+        if not (0 <= tile[0] < GRID and 0 <= tile[1] < GRID) or layout[tuple(tile)]:
+            raise ValueError(f"{name} tile {tuple(tile)} is not a free tile of the layout")
+
+
 def layout_array(layout) -> np.ndarray:
     """A layout id or a 25 x 25 0/1 array -> a validated bool array."""
     if np.ndim(layout) == 0:
@@ -366,9 +373,7 @@ class PointMazeEnv(gym.Env):
             pairs = start_goal_pairs(int(options.get("setting", 1)))
             layout_id, start, goal = pairs[int(self.np_random.integers(len(pairs)))]
             self._set_layout(layouts()[layout_id])
-        for tile, name in ((start, "start"), (goal, "goal")):
-            if not (0 <= tile[0] < GRID and 0 <= tile[1] < GRID) or self.layout[tile]:
-                raise ValueError(f"{name} tile {tile} is not a free tile of the layout")
+        check_free_tiles(self.layout, start=start, goal=goal)
         self.goal = np.array(goal, dtype=np.int64)
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[:2] = np.asarray(start) + self.np_random.uniform(

@@ -16,7 +16,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from common import DIRECTIONS, NUM_OPTIONS, EpisodeMaps, H, mlp_input, tiles_of, vrn_input
+from common import (DIRECTIONS, NUM_OPTIONS, EpisodeMaps, H, mlp_input, point_targets, tiles_of,
+                    vrn_input)
 from networks import (BCQ_THRESHOLD, VRN, GaussianMLP, Network, bcq_allowed, constrained_argmax,
                       device_of, readout)
 from worlds import POINTMAZENAV, World
@@ -63,7 +64,7 @@ class HierarchicalPolicy(Policy):
     A new HL action o is chosen from z^I when the agent's tile differs from the tile where the
     current HL action began, when H steps have passed, or at the episode start; the LL acts
     towards the sub-goal tile z_sg = that tile + the direction of o; in the goal tile of a world
-    with goal points, towards the goal point instead (goal_targets).
+    with goal points, towards the goal point instead (common.point_targets).
     `choose_options(z_input) -> (B,) int` and `low_level(features, noise) -> (B, 2)` act on
     arrays: `features` the MLP input of form `mlp_input` (common.mlp_input), `noise` the
     protocol's action noise (None: act with the mean).
@@ -93,15 +94,9 @@ class HierarchicalPolicy(Policy):
         subgoals = self.segment_tiles + DIRECTIONS[self.options]
         if "goal_point" in obs:
             at_goal = (tiles == obs["goal"]).all(axis=1)[:, None]
-            subgoals = np.where(at_goal, goal_targets(obs["goal_point"]), subgoals)
+            subgoals = np.where(at_goal, point_targets(obs["goal_point"]), subgoals)
         features = mlp_input(self.mlp_input, states, subgoals, self.maps)
         return self.low_level(features, self.action_noise(len(states)))
-
-
-def goal_targets(goal_points: np.ndarray) -> np.ndarray:
-    """Goal points (cell units) as the target "tiles" of the MLP input, whose features aim at a
-    target tile's centre (tile + 0.5)."""
-    return np.asarray(goal_points, dtype=np.float32) - 0.5
 
 
 def as_tensor(array: np.ndarray | None, device: torch.device) -> torch.Tensor | None:
@@ -118,7 +113,7 @@ class FlatPolicy(Policy):
 
     def act(self, obs: dict) -> np.ndarray:
         device = device_of(self.net)
-        target = goal_targets(obs["goal_point"]) if "goal_point" in obs else obs["goal"]
+        target = point_targets(obs["goal_point"]) if "goal_point" in obs else obs["goal"]
         features = mlp_input(self.net.mlp_input, obs["state"], target, self.maps)
         z = vrn_input(obs["state"], self.maps) if self.net.uses_vrn_input else None
         noise = self.action_noise(len(features))

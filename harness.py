@@ -25,9 +25,7 @@ from cli import (AT_LEAST_1, NON_NEGATIVE, POSITIVE, UNIT, UNIT_OPEN_LOW, check_
 from dataset_io import MINARI_PREFIX, load_dataset_or_exit
 from evaluation import PROTOCOLS, Policy, eval_seed, evaluate_settings
 from networks import BCQ_THRESHOLD, VALUE_SCALE
-from worlds import DEFAULT_WORLD, World, get_world
-
-WorldName = Literal["pointmazenav", "pointmaze-large", "pointmaze-medium", "pointmaze-umaze"]
+from worlds import DEFAULT_WORLD, World, WorldName, get_world
 
 
 @dataclass

@@ -19,12 +19,12 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Literal, get_args
 
 import numpy as np
 
 import env_pointmaze
-from env_pointmaze import GRID, bfs_distances
+from env_pointmaze import GRID, bfs_distances, check_free_tiles
 
 
 @dataclass(frozen=True)
@@ -57,12 +57,18 @@ class World:
 # ----------------------------------------------------------------------------------------------
 
 
+def pairs_by_layout(pairs: list) -> dict:
+    """{layout id: its (layout id, start, goal) pairs}, in the order of `pairs`."""
+    by_layout: dict = {}
+    for pair in pairs:
+        by_layout.setdefault(pair[0], []).append(pair)
+    return by_layout
+
+
 def _own_evaluation_episodes(setting: int, per_layout: int, seed: int) -> list:
     """Sect. 5.4: `per_layout` rollouts on each of the setting's 12 layouts, pairs sampled."""
     rng = np.random.default_rng([seed, setting])
-    by_layout: dict = {}
-    for lid, s, g in env_pointmaze.start_goal_pairs(setting):
-        by_layout.setdefault(lid, []).append((lid, s, g))
+    by_layout = pairs_by_layout(env_pointmaze.start_goal_pairs(setting))
     return [pairs[k] for pairs in by_layout.values()
             for k in rng.choice(len(pairs), size=per_layout, replace=per_layout > len(pairs))]
 
@@ -144,14 +150,13 @@ class PointMazeAdapter:
 
     def reset(self, *, seed: int | None = None, options: dict):
         self.layout = self.world.layout(options["layout"])
+        self.layout_obs = self.layout.astype(np.int8)
         key = self.layout.tobytes()
         if key not in self.envs:
             rows, r, w = map_from_layout(self.layout)
             self.envs[key] = (_robotics()[2](maze_map=rows, continuing_task=False), r, w)
         self.env, self.rows, self.cols = self.envs[key]
-        for tile, name in ((options["start"], "start"), (options["goal"], "goal")):
-            if not (0 <= tile[0] < GRID and 0 <= tile[1] < GRID) or self.layout[tuple(tile)]:
-                raise ValueError(f"{name} tile {tuple(tile)} is not a free tile of the layout")
+        check_free_tiles(self.layout, start=options["start"], goal=options["goal"])
         self.goal = np.array(options["goal"], dtype=np.int64)
         raw, _ = self.env.reset(seed=seed, options={"goal_cell": self.cell(options["goal"]),
                                                     "reset_cell": self.cell(options["start"])})
@@ -168,12 +173,11 @@ class PointMazeAdapter:
     def _obs(self, raw: dict) -> dict:
         x, y = self.to_cells(raw["observation"][:2])
         vx, vy = raw["observation"][2:]
-        self.goal_point = self.to_cells(raw["desired_goal"])
         return {"state": np.array([x, y, 0.0, vx, vy, 0.0]), "goal": self.goal.copy(),
-                "layout": self.layout.astype(np.int8), "goal_point": self.goal_point.copy()}
+                "layout": self.layout_obs.copy(), "goal_point": self.to_cells(raw["desired_goal"])}
 
     def step(self, action):
-        raw, _, terminated, _, info = self.env.step(np.clip(action, -1.0, 1.0))
+        raw, _, _, _, info = self.env.step(np.clip(action, -1.0, 1.0))
         success = bool(info["success"])
         return self._obs(raw), 0.0 if success else -1.0, success, False, info
 
@@ -244,7 +248,8 @@ def _maze_world(maze: str) -> World:
     return world
 
 
-WORLD_NAMES = ("pointmazenav", *(f"pointmaze-{m}" for m in MAZES))
+WorldName = Literal["pointmazenav", "pointmaze-large", "pointmaze-medium", "pointmaze-umaze"]
+WORLD_NAMES = get_args(WorldName)  # PointMazeNav-v0, then one world per maze of MAZES
 DEFAULT_WORLD = "pointmazenav"
 
 
