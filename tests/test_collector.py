@@ -254,14 +254,25 @@ def tiny_run(tmp_path_factory):
 # (float64), setting-1 success of each checkpoint and of the final one. Recorded with torch
 # 2.13.0+cpu and mujoco 4.1.0 (one torch thread, as the tests run); other versions skip the test.
 TINY_FIGURES_VERSIONS = {"torch": "2.13.0+cpu", "mujoco": "4.1.0"}
-TINY_FIGURES_CPU = "AVX512"  # torch.backends.cpu.get_cpu_capability() of the recording machine
+# per torch.backends.cpu.get_cpu_capability() of the recording machine (its kernels round
+# differently)
 TINY_FIGURES = {
-    "checkpoint_0001200.pt": {"hl": [42.89881441636476, 711.8416185364629],
-                              "ll": [-9.760418076989481, 1031.1257496906683]},
-    "checkpoint_final.pt": {"hl": [35.72803107825666, 694.5611408773825],
-                            "ll": [-9.760418076989481, 1031.1257496906683]},
-    "success": [0.0, 0.0, 0.0],
-    "ll_subgoal_hits": [0.2608695652173913, 0.5],
+    "AVX512": {
+        "checkpoint_0001200.pt": {"hl": [42.89881441636476, 711.8416185364629],
+                                  "ll": [-9.760418076989481, 1031.1257496906683]},
+        "checkpoint_final.pt": {"hl": [35.72803107825666, 694.5611408773825],
+                                "ll": [-9.760418076989481, 1031.1257496906683]},
+        "success": [0.0, 0.0, 0.0],
+        "ll_subgoal_hits": [0.2608695652173913, 0.5],
+    },
+    "AVX2": {
+        "checkpoint_0001200.pt": {"hl": [42.89882633963407, 711.8416411191265],
+                                  "ll": [-9.739840072585139, 1031.1268308085728]},
+        "checkpoint_final.pt": {"hl": [35.72803685102872, 694.5611504885569],
+                                "ll": [-9.739840072585139, 1031.1268308085728]},
+        "success": [0.0, 0.0, 0.0],
+        "ll_subgoal_hits": [0.2608695652173913, 0.5],
+    },
 }
 
 
@@ -272,23 +283,24 @@ def test_tiny_run_gives_the_figures_of_the_code_before_the_split(tiny_run):
     versions = {"torch": torch.__version__, "mujoco": mujoco.__version__}
     if versions != TINY_FIGURES_VERSIONS:
         pytest.skip(f"recorded under {TINY_FIGURES_VERSIONS}, this is {versions}")
-    if torch.backends.cpu.get_cpu_capability() != TINY_FIGURES_CPU:
-        pytest.skip(f"recorded on a CPU with {TINY_FIGURES_CPU} (torch's kernels round "
-                    f"differently), this one has {torch.backends.cpu.get_cpu_capability()}")
+    capability = torch.backends.cpu.get_cpu_capability()
+    if capability not in TINY_FIGURES:
+        pytest.skip(f"recorded on CPUs with {sorted(TINY_FIGURES)}, this one has {capability}")
+    figures = TINY_FIGURES[capability]
     out, _ = tiny_run
     for name in ("checkpoint_0001200.pt", "checkpoint_final.pt"):
         policy = checkpoints.load_checkpoint(str(out / name))["policy"]
         for level in ("hl", "ll"):
             flat = torch.cat([v.flatten().double() for v in policy[level]["state_dict"].values()])
             got = [float(flat.sum()), float(flat.abs().sum())]
-            assert got == pytest.approx(TINY_FIGURES[name][level], rel=1e-6), (name, level)
+            assert got == pytest.approx(figures[name][level], rel=1e-6), (name, level)
     with open(out / "collector.json") as f:
         record = json.load(f)
     success = [h["success_setting_1"] for h in record["checkpoints"]]
     assert success + [record["final"]["success_setting_1"]] == \
-        pytest.approx(TINY_FIGURES["success"], abs=1 / 12 + 1e-9)
+        pytest.approx(figures["success"], abs=1 / 12 + 1e-9)
     assert [h["ll_subgoal_hits"] for h in record["checkpoints"]] == \
-        pytest.approx(TINY_FIGURES["ll_subgoal_hits"], rel=1e-6)
+        pytest.approx(figures["ll_subgoal_hits"], rel=1e-6)
 
 
 def test_tiny_run_writes_checkpoints_that_load_and_collect(tiny_run, tmp_path):
