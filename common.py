@@ -292,7 +292,9 @@ class HLData:
     discounts: np.ndarray  # (S,) gamma^Z = gamma^(h_{i+1} - h_i), Eq. (5)
     dones: np.ndarray  # (S,) 1 only where the segment ends at the goal (a time limit bootstraps)
     labels: np.ndarray  # (S,) heuristic HL labels o-bar (Sect. 5.3), see heuristic_labels
-    expert_options: np.ndarray  # (S,) the expert's HL action: diagnostics only, never trained on
+    # (S,) the expert's HL action: diagnostics only, never trained on; None where the dataset has
+    # no expert options (D4RL's)
+    expert_options: np.ndarray | None
     maps: EpisodeMaps
     observations: np.ndarray  # (N, 6) and actions (N, 2) of the dataset, indexed by `steps`
     actions: np.ndarray
@@ -402,7 +404,8 @@ def hl_dataset(data: dict, gamma: float = 0.99, horizon: int = H) -> HLData:
         dones=data["terminals"][last].astype(np.float32),
         labels=heuristic_labels(start_tiles, tiles_of(end_states[:, :2]), episodes,
                                 start_priors),
-        expert_options=data["expert_options"][starts], maps=maps, observations=observations,
+        expert_options=data["expert_options"][starts] if "expert_options" in data else None,
+        maps=maps, observations=observations,
         actions=data["actions"], at_goal=at_goal, goal_targets=targets)
 
 

@@ -20,7 +20,8 @@ import torch
 
 from cli import check_writable, exit_with_error
 from common import GRID, NUM_OPTIONS, physics_mismatch, tiles_of
-from worlds import POINTMAZENAV, World
+import worlds
+from worlds import ENV_IDS, POINTMAZENAV, World
 
 
 # key: (dtype: "float32" exactly, or any "bool" / "integer" dtype, trailing shape, length given by
@@ -31,11 +32,12 @@ DATASET_SCHEMA = {
     "terminals": ("bool", (), "N"), "timeouts": ("bool", (), "N"),
     "episode_ids": ("integer", (), "N"), "goals": ("integer", (2,), "N"),
     "layouts": ("bool", (GRID, GRID), "E"), "layout_ids": ("integer", (), "E"),
-    "expert_options": ("integer", (), "N"),
 }
-# keys that a dataset may hold, as DATASET_SCHEMA: "goal_points", the goal point of each
-# transition in cell units, in a world whose goal is a point (PointMaze)
-OPTIONAL_SCHEMA = {"goal_points": ("float32", (2,), "N")}
+# keys that a dataset may hold, as DATASET_SCHEMA: "expert_options", the collector's HL action at
+# each step (diagnostics only: stage 1's option recovery; a dataset of D4RL's lacks them), and
+# "goal_points", the goal point of each transition in cell units, in a world whose goal is a point
+# (PointMaze)
+OPTIONAL_SCHEMA = {"expert_options": ("integer", (), "N"), "goal_points": ("float32", (2,), "N")}
 DTYPE_KINDS = {"float32": "f", "bool": "b", "integer": "iu"}
 MINARI_PREFIX = "minari:"  # --dataset minari:NAME reads NAME from the local Minari store
 
@@ -125,7 +127,8 @@ def load_dataset(path: str, world: World = POINTMAZENAV) -> dict:
         fail("rewards must be -1 per step and 0 on reaching the goal")
     if not (data["goals"] == data["goals"][np.flatnonzero(np.append(True, ends[:-1]))][ids]).all():
         fail("goals change within an episode")
-    if not (0 <= data["expert_options"]).all() or not (data["expert_options"] < NUM_OPTIONS).all():
+    options = data.get("expert_options")
+    if options is not None and not ((0 <= options) & (options < NUM_OPTIONS)).all():
         fail(f"expert_options must lie in 0..{NUM_OPTIONS - 1}")
     layout_ids, count = data["layout_ids"], len(world.layouts())
     if not ((0 <= layout_ids) & (layout_ids < count)).all():
@@ -161,13 +164,16 @@ def load_dataset_or_exit(path: str, world: World = POINTMAZENAV) -> dict:
 
 
 # Datasets in Minari (pip install -e ".[minari]"; docs/datasets.md). One Minari episode per dataset
-# episode, in order: observations Dict(state (T+1, 6) float32 = s_0..s_T, goal (T+1, 2) int64),
-# actions, rewards, terminations (= terminals), truncations (= timeouts) and
-# infos["expert_options"], T each; once per episode its reset options {"layout": the 25 x 25 layout,
-# "start", "goal": tiles} and the episode metadata "layout_id"; the dataset's `meta` JSON in the
-# dataset metadata under MINARI_META.
+# episode, in order: observations Dict(state (T+1, 6) float32 = s_0..s_T, goal (T+1, 2) int64,
+# and goal_point (T+1, 2) float32 where the dataset has goal points), actions, rewards,
+# terminations (= terminals), truncations (= timeouts) and, where the dataset has them,
+# infos["expert_options"], T each; once per episode its reset options {"layout": the 25 x 25
+# layout, "start", "goal": tiles} and the episode metadata "layout_id"; the dataset's `meta` JSON
+# in the dataset metadata under MINARI_META. `--dataset minari:NAME` also reads a dataset in
+# D4RL's PointMaze format (read_d4rl_pointmaze).
 
 MINARI_META = "horible_meta"
+D4RL_KEYS = {"observation", "achieved_goal", "desired_goal"}  # a PointMaze observation Dict
 
 
 def _minari():
@@ -204,9 +210,9 @@ def check_minari_name(name: str, flag: str) -> None:
 
 def save_minari(name: str, data: dict):
     """Write a loaded dataset (load_dataset) into the local Minari store as dataset `name`, with
-    the env spec of PointMazeNav-v0; returns the MinariDataset. Raises ValueError when the
-    dataset's next_observations are not exactly the following observations within episodes
-    (Minari keeps one chain of observations per episode)."""
+    the env spec of its world (PointMazeNav-v0, or the PointMaze maze's registered env); returns
+    the MinariDataset. Raises ValueError when the dataset's next_observations are not exactly the
+    following observations within episodes (Minari keeps one chain of observations per episode)."""
     minari = _minari()
     import gymnasium
     from minari.data_collector import EpisodeBuffer
@@ -215,28 +221,40 @@ def save_minari(name: str, data: dict):
                           data["observations"][1:][~ends[:-1]]):
         raise ValueError("next_observations differ from the following observations within an "
                          "episode: Minari keeps one chain of observations per episode")
+    world = data["meta"].get("world", POINTMAZENAV.name)
+    if world == POINTMAZENAV.name:
+        env_id = "PointMazeNav-v0"
+    else:
+        import gymnasium_robotics  # noqa: F401  (registers the PointMaze envs)
+        env_id = ENV_IDS[world.removeprefix("pointmaze-")]
     bounds = np.append(0, np.flatnonzero(ends) + 1)
     buffers = []
     for episode, (first, end) in enumerate(zip(bounds[:-1], bounds[1:])):
         states = np.concatenate([data["observations"][first:end],
                                  data["next_observations"][end - 1:end]])
         goal = data["goals"][first]
+        observations = {"state": states, "goal": np.repeat(goal[None], len(states), axis=0)}
+        if "goal_points" in data:
+            points = data["goal_points"][first:end]
+            observations["goal_point"] = np.concatenate([points, points[-1:]])
         buffers.append(EpisodeBuffer(
             id=episode,
             options={"layout": data["layouts"][episode], "start": tiles_of(states[:1, :2])[0],
                      "goal": goal},
-            observations={"state": states, "goal": np.repeat(goal[None], len(states), axis=0)},
+            observations=observations,
             actions=data["actions"][first:end], rewards=data["rewards"][first:end],
             terminations=data["terminals"][first:end], truncations=data["timeouts"][first:end],
-            infos={"expert_options": data["expert_options"][first:end]}))
-    observation_space = gymnasium.spaces.Dict({
-        "state": gymnasium.spaces.Box(-np.inf, np.inf, shape=(6,), dtype=np.float32),
-        "goal": gymnasium.spaces.Box(0, GRID - 1, shape=(2,), dtype=np.int64)})
+            infos=({"expert_options": data["expert_options"][first:end]}
+                   if "expert_options" in data else {})))
+    spaces = {"state": gymnasium.spaces.Box(-np.inf, np.inf, shape=(6,), dtype=np.float32),
+              "goal": gymnasium.spaces.Box(0, GRID - 1, shape=(2,), dtype=np.int64)}
+    if "goal_points" in data:
+        spaces["goal_point"] = gymnasium.spaces.Box(0, GRID, shape=(2,), dtype=np.float32)
     with warnings.catch_warnings():  # minari's advice to name an author, e-mail and code link
         warnings.simplefilter("ignore", UserWarning)
         dataset = minari.create_dataset_from_buffers(
-            name, buffers, env="PointMazeNav-v0", eval_env="PointMazeNav-v0",
-            observation_space=observation_space,
+            name, buffers, env=env_id, eval_env=env_id,
+            observation_space=gymnasium.spaces.Dict(spaces),
             algorithm_name=f"HORIBLe-VRN collect_data.py ({data['meta'].get('collector')})",
             description="HORIBLe-VRN demonstrations (docs/datasets.md); per episode the "
                         "reset options hold its layout, start and goal tiles",
@@ -259,8 +277,9 @@ def export_minari(name: str, data: dict, source: str) -> None:
 
 
 def read_minari(name: str) -> dict:
-    """The arrays of Minari dataset `name` as save_minari wrote them, unvalidated (load_dataset
-    validates them like an npz); a problem raises ValueError."""
+    """The arrays of Minari dataset `name`, unvalidated (load_dataset validates them like an
+    npz): one that save_minari wrote, or one in D4RL's PointMaze format (read_d4rl_pointmaze); a
+    problem raises ValueError."""
     minari = _minari()
     try:
         dataset = minari.load_dataset(name)
@@ -269,7 +288,12 @@ def read_minari(name: str) -> dict:
                          f"({type(error).__name__})") from None
     storage = dataset.storage
     if MINARI_META not in storage.metadata:
-        raise ValueError("not a HORIBLe-VRN dataset (export_minari.py writes them)")
+        spaces = getattr(storage.observation_space, "spaces", {})
+        env_id = getattr(dataset.spec.env_spec, "id", None)
+        if set(spaces) == D4RL_KEYS and env_id:
+            return read_d4rl_pointmaze(dataset, name)
+        raise ValueError("neither a HORIBLe-VRN dataset (export_minari.py writes them) nor one "
+                         "in D4RL's PointMaze format")
     indices = range(storage.total_episodes)
     episodes = list(storage.get_episodes(indices))
     metadata = list(storage.get_episode_metadata(indices))
@@ -280,7 +304,7 @@ def read_minari(name: str) -> dict:
         return np.concatenate([part(episode) for episode in episodes])
 
     try:
-        return {
+        data = {
             "observations": joined(lambda ep: ep["observations"]["state"][:-1]),
             "actions": joined(lambda ep: ep["actions"]),
             "next_observations": joined(lambda ep: ep["observations"]["state"][1:]),
@@ -292,8 +316,95 @@ def read_minari(name: str) -> dict:
             "goals": joined(lambda ep: ep["observations"]["goal"][:-1]),
             "layouts": np.stack([m["options"]["layout"] for m in metadata]),
             "layout_ids": np.array([m["layout_id"] for m in metadata]),
-            "expert_options": joined(lambda ep: ep["infos"]["expert_options"]),
             "meta": storage.metadata[MINARI_META],
         }
+        if "expert_options" in episodes[0]["infos"]:
+            data["expert_options"] = joined(lambda ep: ep["infos"]["expert_options"])
+        if "goal_point" in episodes[0]["observations"]:
+            data["goal_points"] = joined(lambda ep: ep["observations"]["goal_point"][:-1])
+        return data
     except (KeyError, TypeError) as error:
         raise ValueError(f"an episode lacks {error} (not written by export_minari.py)") from None
+
+
+def read_d4rl_pointmaze(dataset, name: str) -> dict:
+    """A Minari dataset in D4RL's PointMaze format (D4RL/pointmaze/{umaze,medium,large}-v2): the
+    env spec of a registered PointMaze maze, observations Dict(observation (x, y, vx, vy),
+    achieved_goal, desired_goal), and episodes that go on past a success, PointMaze resampling
+    the goal (continuing_task, reset_target). Returns our arrays, unvalidated, in the maze's world:
+
+    - the goal of step t is the desired_goal of the observation it returns (PointMaze resamples
+      the goal after forming that observation), and step t reaches it when that observation's
+      achieved_goal is within 0.45 of it; our episodes are cut after each such step (a terminal,
+      reward 0) and wherever the goal changes otherwise, and a Minari episode's last piece ends
+      in a timeout; steps that begin within 0.45 of their goal (a goal held after success) are
+      left out;
+    - states, goal points and layout as PointMazeAdapter sees the maze; rewards -1 per step and 0
+      on reaching the goal (D4RL's own rewards are not used);
+    - no expert_options: D4RL records no HL decisions, so stage 1 reports no option recovery;
+    - the physics: the step time implied by the data (x_{t+1} - x_t = dt v_{t+1} under MuJoCo's
+      Euler integrator) must be the world's, else the dataset is refused."""
+    env_spec = dataset.spec.env_spec
+    maze = worlds.maze_of_env_id(env_spec.id)
+    if maze is None:
+        raise ValueError(f"D4RL format, but env {env_spec.id!r} is not a PointMaze maze of "
+                         f"{[worlds.ENV_IDS[m] for m in worlds.MAZES]}")
+    rows = worlds.maze_map(maze)
+    recorded_map = (env_spec.kwargs or {}).get("maze_map")
+    if recorded_map is not None and [[1 if cell == 1 else 0 for cell in row]
+                                     for row in recorded_map] != rows:
+        raise ValueError(f"D4RL format, but its {env_spec.id} has a maze map other than the "
+                         f"registered {worlds.MAZE_MAPS[maze]}")
+    world = worlds.get_world(f"pointmaze-{maze}")
+    parts = {key: [] for key in ("observations", "next_observations", "actions", "terminals",
+                                 "goal_points", "minari_ends")}
+    dropped, step_times = 0, []
+    storage = dataset.storage
+    for episode in storage.get_episodes(range(storage.total_episodes)):
+        raw = episode["observations"]
+        states = np.zeros((len(raw["observation"]), 6), dtype=np.float32)
+        states[:, [0, 1]] = worlds.to_cells(raw["observation"][:, :2], len(rows), len(rows[0]))
+        states[:, [3, 4]] = raw["observation"][:, 2:]
+        goal_points = worlds.to_cells(raw["desired_goal"][1:], len(rows), len(rows[0]))
+        reached = (np.linalg.norm(raw["achieved_goal"][1:] - raw["desired_goal"][1:], axis=1)
+                   <= worlds.SUCCESS_DISTANCE)
+        held = np.linalg.norm(raw["achieved_goal"][:-1] - raw["desired_goal"][1:], axis=1) \
+            <= worlds.SUCCESS_DISTANCE
+        moving = np.abs(raw["observation"][1:, 2:]) > 0.1
+        step_times.append((np.diff(raw["observation"][:, :2], axis=0)[moving]
+                           / raw["observation"][1:, 2:][moving]))
+        keep = ~held
+        dropped += int(held.sum())
+        parts["observations"].append(states[:-1][keep])
+        parts["next_observations"].append(states[1:][keep])
+        parts["actions"].append(np.asarray(episode["actions"], dtype=np.float32)[keep])
+        parts["terminals"].append(reached[keep])
+        parts["goal_points"].append(goal_points[keep].astype(np.float32))
+        parts["minari_ends"].append(np.arange(keep.sum()) == keep.sum() - 1)
+    if not parts["actions"] or not sum(len(a) for a in parts["actions"]):
+        raise ValueError("no transitions")
+    dt = float(np.median(np.concatenate(step_times))) if step_times else float("nan")
+    expected = world.physics()["TIMESTEP"] * world.physics()["FRAME_SKIP"]
+    if not abs(dt - expected) <= 1e-3 * expected:
+        raise ValueError(f"D4RL format, but its steps take {dt:.4g} s (x_{{t+1}} - x_t = dt "
+                         f"v_{{t+1}}), the world {world.name} steps {expected:g} s")
+    data = {key: np.concatenate(value) for key, value in parts.items()}
+    # episode ends: after a step that reaches its goal, where the goal changes, where a Minari
+    # episode ends, and where steps were left out (a chain of observations breaks)
+    chain_breaks = np.any(data["next_observations"][:-1] != data["observations"][1:], axis=1)
+    goal_changes = np.any(data["goal_points"][:-1] != data["goal_points"][1:], axis=1)
+    ends = data.pop("minari_ends")
+    ends[:-1] |= data["terminals"][:-1] | chain_breaks | goal_changes
+    data["timeouts"] = ends & ~data["terminals"]
+    data["terminals"] = data["terminals"].astype(bool)
+    data["episode_ids"] = np.concatenate([[0], np.cumsum(ends[:-1])]).astype(np.int64)
+    episodes = int(data["episode_ids"][-1]) + 1
+    data["rewards"] = np.where(data["terminals"], 0.0, -1.0).astype(np.float32)
+    data["goals"] = tiles_of(data["goal_points"])
+    data["layout_ids"] = np.zeros(episodes, dtype=np.int64)
+    data["layouts"] = np.repeat(world.layouts()[:1], episodes, axis=0)
+    data["meta"] = dataset_meta(
+        world, collector=f"D4RL PointMaze format (minari:{name}, {env_spec.id})",
+        expert_options="absent: D4RL records no HL decisions", steps_left_out=dropped,
+        step_time_s=dt)
+    return data

@@ -68,7 +68,10 @@ def em_losses(hl: networks.VRN, ll: networks.GaussianMLP, segments: common.HLDat
 
 def option_recovery(hl: networks.VRN, ll: networks.GaussianMLP, segments: common.HLData,
                     index: np.ndarray) -> dict:
-    """Diagnostics: agreement of the posterior's argmax (Eq. 4) with the expert's HL actions."""
+    """Diagnostics: agreement of the posterior's argmax (Eq. 4) with the expert's HL actions
+    ({} for a dataset without expert options)."""
+    if segments.expert_options is None:
+        return {}
     predicted = common.segment_posteriors(hl, ll, segments, index).argmax(axis=1)
     expert = segments.expert_options[index]
     best, permutation = common.best_permutation_accuracy(predicted, expert)
@@ -94,6 +97,8 @@ def main(args: Args) -> None:
     if args.init is None:
         ll.fit_input(segments.ll_statistics_inputs(args.mlp_input))
     hl, ll = hl.to(device).train(), ll.to(device).train()
+    if segments.expert_options is None:
+        tqdm.write(f"[{run.algorithm}] the dataset has no expert options: no option recovery")
     accuracy_index = np.random.default_rng(evaluation.EVAL_SEED).choice(
         len(segments), size=min(args.accuracy_segments, len(segments)), replace=False)
 
@@ -121,10 +126,11 @@ def main(args: Args) -> None:
             recovery = option_recovery(hl, ll, segments, accuracy_index)
             run.log(iteration, {f"diagnostics/{k}": v for k, v in recovery.items()
                                 if k != "best_permutation"})
-            tqdm.write(f"[{run.algorithm}] iteration {iteration}: option recovery "
-                       f"{recovery['option_accuracy']:.3f}, best permutation "
-                       f"{recovery['option_accuracy_best_permutation']:.3f} "
-                       f"{recovery['best_permutation']}")
+            if recovery:
+                tqdm.write(f"[{run.algorithm}] iteration {iteration}: option recovery "
+                           f"{recovery['option_accuracy']:.3f}, best permutation "
+                           f"{recovery['option_accuracy_best_permutation']:.3f} "
+                           f"{recovery['best_permutation']}")
             hl.train()
             ll.train()
     run.finish(checkpoints.hierarchical_entry(hl, ll), **recovery)

@@ -10,10 +10,13 @@ Jobs run in local processes (`--workers`), or on a Dask cluster (`--dask ADDRESS
 `pip install -e ".[cluster]"`; the results folder must then be on a filesystem the workers share).
 Every evaluation runs both protocols (evaluation.PROTOCOLS); table1.md holds one Table 1 per
 protocol, the headline ("sampled") first, each with its fidelity figures and verdicts.
+`--world pointmaze-large` (or medium, umaze) makes the same table in a Gymnasium-Robotics PointMaze
+world, on datasets collected there, for the rows of WORLD_ROWS and without the paper's values.
 
     python reproduce.py --preset quick            # all rows, 1 seed, short runs (~10 min, 2 cores)
     python reproduce.py --preset paper            # 10 seeds, the paper's iteration counts
     python reproduce.py --table-only              # rebuild the tables and plots from finished runs
+    python reproduce.py --world pointmaze-large --preset quick --seeds 3   # the PointMaze table
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ import numpy as np
 import checkpoints
 import cli
 import common
+import worlds
 from evaluation import PROTOCOLS
 
 ROOT = os.path.dirname(os.path.abspath(__file__))
@@ -49,6 +53,9 @@ ROWS = {
     "HORIBLe-VRN": ("horible_vrn", ["horible_stage2.py", "--stage1"], "refinement", "stage1_init"),
     "HBCQ": ("hbcq", ["hbcq.py", "--stage1"], "refinement", "stage1_init"),
 }
+# the rows run in a world other than PointMazeNav-v0: the flat rows, HHIM, and HORIBLe-VRN with
+# the stage 1 it refines
+WORLD_ROWS = ("BC", "BC VRN", "ORL", "HHIM", "Stage 1, w init", "HORIBLe-VRN")
 # preset -> (seeds, iterations per kind, --eval-every divisor, --eval-episodes)
 PRESETS = {
     "quick": (1, {"flat": 1000, "hierarchical": 750, "init": 250, "refinement": 750}, 1, 5),
@@ -67,11 +74,17 @@ class Args:
     (a check that everything runs, used by the tests)"""
     seeds: int | None = None
     """override the preset's number of seeds"""
+    world: worlds.WorldName = worlds.DEFAULT_WORLD
+    """the world of every dataset and run: pointmazenav (PointMazeNav-v0, Table 1 against the
+    paper's), or a Gymnasium-Robotics PointMaze maze (BC, BC VRN, TD3+BC, HHIM, stage 1 w init
+    and HORIBLe-VRN; no paper values)"""
     results: str | None = None
     """results folder: runs/ (one folder per job), table1.md, plots (default: results for the
-    paper preset, results/quick for quick, results/smoke for smoke, so presets never mix)"""
+    paper preset, results/quick for quick, results/smoke for smoke, so presets never mix; under
+    results/WORLD in another world)"""
     data_dir: str = "."
-    """where optimal.npz and mediocre.npz are (collected there when missing)"""
+    """where the datasets are (collected there when missing): optimal.npz and mediocre.npz, or
+    WORLD-optimal.npz and WORLD-mediocre.npz in another world"""
     workers: int = max(1, len(os.sched_getaffinity(0)))
     """jobs run in parallel on this machine, each with torch limited to one thread"""
     dask: str | None = None
@@ -99,9 +112,13 @@ def build_jobs(args: Args) -> list[Job]:
     seeds, iterations, eval_divisor, eval_episodes = PRESETS[args.preset]
     seeds = args.seeds or seeds
     runs = os.path.join(args.results, "runs")
-    paths = {dataset: os.path.join(args.data_dir, f"{dataset}.npz") for dataset in DATASETS}
-    jobs = [Job(f"data-{dataset}", [sys.executable, "collect_data.py", "--quality", dataset,
-                                    "--out", path], path) for dataset, path in paths.items()]
+    own_world = args.world == worlds.DEFAULT_WORLD
+    prefix = "" if own_world else f"{args.world}-"
+    paths = {dataset: os.path.join(args.data_dir, f"{prefix}{dataset}.npz") for dataset in DATASETS}
+    world = [] if own_world else ["--world", args.world]
+    jobs = [Job(f"data-{dataset}", [sys.executable, "collect_data.py", *world, "--quality",
+                                    dataset, "--out", path], path)
+            for dataset, path in paths.items()]
     for seed in range(seeds):
         for dataset, path in paths.items():
             def train(name, script, kind, needs=None):
@@ -110,7 +127,7 @@ def build_jobs(args: Args) -> list[Job]:
                 if needs:
                     command.append(os.path.join(runs, f"{needs}-{dataset}-s{seed}", "checkpoint.pt"))
                 n = iterations[kind]
-                command += ["--dataset", path, "--seed", str(seed), "--iterations", str(n),
+                command += [*world, "--dataset", path, "--seed", str(seed), "--iterations", str(n),
                             "--eval-every", str(max(1, n // eval_divisor)),
                             "--eval-episodes", str(eval_episodes), "--mlp-input", args.mlp_input,
                             "--out", out, "--overwrite", *shlex.split(args.extra)]
@@ -118,25 +135,31 @@ def build_jobs(args: Args) -> list[Job]:
                                 os.path.join(out, "results.json"),
                                 [f"data-{dataset}"] + ([f"{needs}-{dataset}-s{seed}"] if needs else [])))
             train("hhim_init", ["hhim.py"], "init")
-            for name, script, kind, needs in ROWS.values():
-                train(name, script, kind, needs)
+            for row, (name, script, kind, needs) in ROWS.items():
+                if own_world or row in WORLD_ROWS:
+                    train(name, script, kind, needs)
     return jobs
 
 
-def not_reusable(job: Job, mlp_input: str = "relative") -> str | None:
-    """Why a finished job's file must not be reused (None: it may): the dataset's `meta` records
-    other physics than the world's now (only `meta` is read: a full load_dataset is slow), the
-    run's checkpoint.pt does not load (checkpoints.load_checkpoint: other physics, unreadable),
-    or the run was trained with another --mlp-input."""
+def not_reusable(job: Job, mlp_input: str = "relative",
+                 world: worlds.World = worlds.POINTMAZENAV) -> str | None:
+    """Why a finished job's file must not be reused (None: it may): the dataset's `meta` names
+    another world or records other physics than the world's now (only `meta` is read: a full
+    load_dataset is slow), the run's checkpoint.pt does not load (checkpoints.load_checkpoint:
+    another world, other physics, unreadable), or the run was trained with another --mlp-input."""
     if job.done_file.endswith(".npz"):
         with np.load(job.done_file) as data:
-            recorded = json.loads(str(data["meta"])).get("physics") if "meta" in data else None
-        mismatch = common.physics_mismatch(recorded)
+            meta = json.loads(str(data["meta"])) if "meta" in data else {}
+        recorded = meta.get("world", worlds.DEFAULT_WORLD)
+        if recorded != world.name:
+            return f"{job.done_file}: a dataset of the world {recorded}, this table is in {world.name}"
+        mismatch = common.physics_mismatch(meta.get("physics"), world.physics())
         return f"{job.done_file}: {mismatch}" if mismatch else None
     path = os.path.join(os.path.dirname(job.done_file), "checkpoint.pt")
     try:
         if os.path.exists(path):
-            form = checkpoints.load_checkpoint(path)["args"].get("mlp_input", "relative")
+            form = checkpoints.load_checkpoint(path, world=world)["args"].get("mlp_input",
+                                                                              "relative")
             if form != mlp_input:
                 return f"{path}: trained with --mlp-input {form}, this table has {mlp_input}"
     except ValueError as error:
@@ -234,16 +257,18 @@ def compare(table, a, b, dataset, setting) -> str:
     return f"{where}: {diff:+.3f} +- {se:.3f}: {verdict}"
 
 
-def verdicts(table) -> list[str]:
-    """H.1-3 (Sect. 1, 5.4) as comparisons of the best policies; 'holds' = difference > 2 SE."""
+def verdicts(table, rows=tuple(ROWS)) -> list[str]:
+    """H.1-3 (Sect. 1, 5.4) as comparisons of the best policies; 'holds' = difference > 2 SE;
+    only the comparisons between `rows` (the rows of the table's world)."""
     lines = ["H.1 (BC VRN generalises better than BC):"]
     lines += [compare(table, "BC VRN", "BC", d, s) for d in DATASETS for s in SETTINGS[1:]]
     lines += ["H.2 (stage 1 w init beats HHIM and BC VRN on settings 2, 3):"]
     lines += [compare(table, "Stage 1, w init", b, d, s)
               for b in ("HHIM", "BC VRN") for d in DATASETS for s in SETTINGS[1:]]
-    lines += ["H.3 (stage 2 improves on stage 1 w init on mediocre data; HBCQ is worse):"]
+    lines += ["H.3 (stage 2 improves on stage 1 w init on mediocre data; HBCQ is worse):"
+              if "HBCQ" in rows else "H.3 (stage 2 improves on stage 1 w init on mediocre data):"]
     lines += [compare(table, "HORIBLe-VRN", b, "mediocre", s)
-              for b in ("Stage 1, w init", "HBCQ") for s in SETTINGS]
+              for b in ("Stage 1, w init", "HBCQ") if b in rows for s in SETTINGS]
     return lines
 
 
@@ -269,23 +294,32 @@ def fidelity(table, paper) -> dict:
 
 
 def protocol_section(table, paper, protocol: str) -> list[str]:
-    """The Table 1 of one evaluation protocol: best and last policies, fidelity, verdicts."""
+    """The Table 1 of one evaluation protocol: best and last policies, fidelity, verdicts; with
+    `paper` None (another world), the rows of WORLD_ROWS and no paper values or fidelity."""
+    rows = list(ROWS) if paper else list(WORLD_ROWS)
     header = ("| row | " + " | ".join(f"{d} {s[-1]}" for d in DATASETS for s in SETTINGS) + " |\n"
               + "|---" * 7 + "|\n")
     headline = " (the headline)" if protocol == PROTOCOLS[0] else ""
     text = [f"\n## Protocol \"{protocol}\"{headline}\n"]
     for kind in ("best", "last"):
         text.append(f"\n### {kind.capitalize()} policies ({protocol})\n\n{header}")
-        for row in ROWS:
+        for row in rows:
             cells = []
             for d, dataset in enumerate(DATASETS):
                 for s, setting in enumerate(SETTINGS):
-                    pm, ps = paper[row][3 * d + s]
                     ours = table.get((row, dataset))
                     mine = (f"{ours[kind][setting][0]:.3f} +- {ours[kind][setting][1]:.3f}"
                             if ours else "-")
-                    cells.append(f"{mine} [{pm:.3f} +- {ps:.3f}]" if kind == "best" else mine)
+                    if kind == "best" and paper:
+                        pm, ps = paper[row][3 * d + s]
+                        mine += f" [{pm:.3f} +- {ps:.3f}]"
+                    cells.append(mine)
             text.append(f"| {row} | " + " | ".join(cells) + " |\n")
+    if not paper:
+        text.append(f"\n### Hypotheses ({protocol}, best policies; 'holds' = difference > 2 "
+                    f"standard errors)\n\n")
+        return text + [f"- {line}\n" if not line.startswith("H.") else f"\n{line}\n\n"
+                       for line in verdicts(table, rows)]
     figures = fidelity(table, paper)
     text.append(f"\n### Fidelity to the paper ({protocol}, best policies' means)\n\n"
                 f"- cells within 0.10 of the paper's value: {figures['within_0.10']}/"
@@ -306,20 +340,27 @@ def write_report(args: Args, seconds: float) -> str:
     runs = os.path.join(args.results, "runs")
     tables = {protocol: aggregate(runs, protocol) for protocol in PROTOCOLS}
     table = tables[PROTOCOLS[0]]
-    paper = json.load(open(os.path.join(ROOT, "paper_table1.json")))["rows"]
+    own_world = args.world == worlds.DEFAULT_WORLD
+    paper = json.load(open(os.path.join(ROOT, "paper_table1.json")))["rows"] if own_world else None
     seeds = sorted({v["seeds"] for v in table.values()}) or [0]
-    command = ("python reproduce.py --table-only (tables rebuilt from the finished runs)"
-               if args.table_only else f"python reproduce.py --preset {args.preset}"
+    world = "" if own_world else f" --world {args.world}"
+    command = (f"python reproduce.py{world} --table-only (tables rebuilt from the finished runs)"
+               if args.table_only else f"python reproduce.py{world} --preset {args.preset}"
                + (f" --seeds {args.seeds}" if args.seeds else "")
                + (f" --mlp-input {args.mlp_input}" if args.mlp_input != "relative" else ""))
     run_minutes = sum(v["wall_time_s"] for v in table.values()) / 60
-    text = [f"# Table 1, reproduced\n\nCommand: `{command}`; {'/'.join(map(str, seeds))} "
+    title = ("Table 1, reproduced" if own_world else
+             f"Table 1's rows in {args.world} (no paper values: the paper has no such world; "
+             f"settings 1 and 2: two halves of the maze's start/goal cell pairs, setting 3: the "
+             f"other PointMaze mazes)")
+    paper_cells = "; [the paper's value]" if own_world else ""
+    text = [f"# {title}\n\nCommand: `{command}`; {'/'.join(map(str, seeds))} "
             f"seed{'s' if seeds != [1] else ''} per row; MLP input: {args.mlp_input}; wall time "
             f"of this invocation {seconds / 60:.1f} min, sum of the training runs' wall times "
             f"{run_minutes:.1f} min; machine: {os.cpu_count()} CPU cores, no GPU used. Cells: "
             f"mean +- standard error over seeds of the success rate (12 layouts x "
-            f"--eval-episodes per setting and seed: 120 for the paper preset, 60 for quick); "
-            f"[the paper's value]. A run's best policy is its evaluation with the highest "
+            f"--eval-episodes per setting and seed: 120 for the paper preset, 60 for quick)"
+            f"{paper_cells}. A run's best policy is its evaluation with the highest "
             f"setting-1 success (ties to the later one), with all three settings of that one "
             f"evaluation; its last policy is its final evaluation. Two evaluation protocols, "
             f"each with its own best policy: \"sampled\" (the headline), the Gaussian policies' "
@@ -343,7 +384,7 @@ def plot(table, paper, results_dir, suffix: str = "", protocol: str = PROTOCOLS[
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    rows = list(ROWS)
+    rows = list(ROWS) if paper else list(WORLD_ROWS)
     fig, axes = plt.subplots(2, 3, figsize=(15, 8), sharey=True)
     for d, dataset in enumerate(DATASETS):
         for s, setting in enumerate(SETTINGS):
@@ -352,7 +393,9 @@ def plot(table, paper, results_dir, suffix: str = "", protocol: str = PROTOCOLS[
                     for r in rows]
             x = np.arange(len(rows))
             ax.bar(x - 0.2, [m for m, _ in ours], 0.4, yerr=[e for _, e in ours], label="this run")
-            ax.bar(x + 0.2, [paper[r][3 * d + s][0] for r in rows], 0.4, alpha=0.5, label="paper")
+            if paper:
+                ax.bar(x + 0.2, [paper[r][3 * d + s][0] for r in rows], 0.4, alpha=0.5,
+                       label="paper")
             ax.set_xticks(x, rows, rotation=45, ha="right", fontsize=8)
             ax.set_title(f"{dataset}, setting {s + 1}")
     fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="upper center", ncol=2)
@@ -378,7 +421,9 @@ def plot(table, paper, results_dir, suffix: str = "", protocol: str = PROTOCOLS[
 def main(args: Args) -> None:
     start = time.time()
     if args.results is None:
-        args.results = os.path.join("results", *([] if args.preset == "paper" else [args.preset]))
+        args.results = os.path.join("results",
+                                    *([] if args.world == worlds.DEFAULT_WORLD else [args.world]),
+                                    *([] if args.preset == "paper" else [args.preset]))
     cli.check_writable(args.results, "--results", folder=True)
     if args.table_only and not aggregate(os.path.join(args.results, "runs")):
         cli.exit_with_error(f"--table-only: no finished runs (RUN/results.json) in "
@@ -388,7 +433,8 @@ def main(args: Args) -> None:
         cli.check_writable(args.data_dir, "--data-dir", folder=True)
         jobs = build_jobs(args)
         stale = [why for job in jobs
-                 if os.path.exists(job.done_file) and (why := not_reusable(job, args.mlp_input))]
+                 if os.path.exists(job.done_file)
+                 and (why := not_reusable(job, args.mlp_input, worlds.get_world(args.world)))]
         if stale:
             cli.exit_with_error(f"{stale[0]} ({len(stale)} finished files so): they cannot be "
                                 "reused; give a fresh --results (and --data-dir)")

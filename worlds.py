@@ -87,6 +87,8 @@ POINTMAZENAV = World(
 
 MAZES = ("large", "medium", "umaze")  # the community's mazes, gymnasium_robotics maps
 MAZE_MAPS = {"large": "LARGE_MAZE", "medium": "MEDIUM_MAZE", "umaze": "U_MAZE"}
+ENV_IDS = {"large": "PointMaze_Large-v3", "medium": "PointMaze_Medium-v3",
+           "umaze": "PointMaze_UMaze-v3"}  # the registered envs; "...Dense-v3" differ in reward
 EPISODE_STEPS = {"large": 800, "medium": 600, "umaze": 300}  # the registered PointMaze limits
 # H and gamma for PointMaze's 0.01 s step, calibrated on how long a cell crossing takes
 # (docs/pointmaze.md): PointMazeNav-v0's H = 10 is 1.5 tile crossings of its optimal data (6.5
@@ -113,6 +115,20 @@ def _robotics():
 def maze_map(maze: str) -> list:
     """The community maze's map: a list of rows, 1 = wall, row 0 at the top (+y)."""
     return [[int(cell) for cell in row] for row in getattr(_robotics()[1], MAZE_MAPS[maze])]
+
+
+def maze_of_env_id(env_id: str) -> str | None:
+    """The maze of a registered PointMaze env id (its Dense variant too), else None."""
+    for maze, registered in ENV_IDS.items():
+        if env_id in (registered, registered.replace("-v3", "Dense-v3")):
+            return maze
+    return None
+
+
+def to_cells(xy: np.ndarray, rows: int, cols: int) -> np.ndarray:
+    """PointMaze's (x, y) in metres (origin at the centre of a map of `rows` x `cols` cells) ->
+    our cell units."""
+    return np.asarray(xy) + np.array([cols / 2, rows / 2])
 
 
 def layout_from_map(rows: list) -> np.ndarray:
@@ -166,15 +182,12 @@ class PointMazeAdapter:
         """Our tile (i, j) -> PointMaze's (row, column)."""
         return np.array([self.rows - 1 - int(tile[1]), int(tile[0])])
 
-    def to_cells(self, xy: np.ndarray) -> np.ndarray:
-        """PointMaze's (x, y) in metres (origin at the map's centre) -> our cell units."""
-        return np.asarray(xy) + np.array([self.cols / 2, self.rows / 2])
-
     def _obs(self, raw: dict) -> dict:
-        x, y = self.to_cells(raw["observation"][:2])
+        x, y = to_cells(raw["observation"][:2], self.rows, self.cols)
         vx, vy = raw["observation"][2:]
         return {"state": np.array([x, y, 0.0, vx, vy, 0.0]), "goal": self.goal.copy(),
-                "layout": self.layout_obs.copy(), "goal_point": self.to_cells(raw["desired_goal"])}
+                "layout": self.layout_obs.copy(),
+                "goal_point": to_cells(raw["desired_goal"], self.rows, self.cols)}
 
     def step(self, action):
         raw, _, _, _, info = self.env.step(np.clip(action, -1.0, 1.0))

@@ -99,7 +99,9 @@ def test_missing_and_foreign_datasets_are_refused(store):
                                            actions=np.zeros((1, 1), np.float32), rewards=[0.0],
                                            terminations=[True], truncations=[False])],
         observation_space=box, action_space=box)
-    with pytest.raises(ValueError, match=r"^minari:other/foreign-v0: not a HORIBLe-VRN dataset"):
+    with pytest.raises(ValueError, match=r"^minari:other/foreign-v0: neither a HORIBLe-VRN dataset "
+                                         r"\(export_minari.py writes them\) nor one in "
+                                         r"D4RL.s PointMaze format$"):
         dataset_io.load_dataset("minari:other/foreign-v0")
 
 

@@ -116,6 +116,21 @@ def test_a_pointmaze_dataset_is_of_its_world(umaze_dataset):
         dataset_io.load_dataset(umaze_dataset)
 
 
+def test_a_pointmaze_dataset_goes_through_minari_with_its_goal_points(umaze_dataset, tmp_path,
+                                                                     monkeypatch):
+    minari = pytest.importorskip("minari")
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    world = worlds.get_world("pointmaze-umaze")
+    original = dataset_io.load_dataset(umaze_dataset, world)
+    dataset_io.save_minari("horible/pm-umaze-v0", original)
+    assert minari.load_dataset("horible/pm-umaze-v0").spec.env_spec.id == "PointMaze_UMaze-v3"
+    loaded = dataset_io.load_dataset("minari:horible/pm-umaze-v0", world)
+    assert set(loaded) == set(original) >= {"goal_points", "expert_options"}
+    for key in set(original) - {"meta"}:
+        assert np.array_equal(loaded[key], original[key]), key
+    assert loaded["meta"] == original["meta"]
+
+
 def test_training_in_a_pointmaze_world_writes_a_checkpoint_that_reloads(umaze_dataset, tmp_path,
                                                                        capsys):
     shared = ["--world", "pointmaze-umaze", "--dataset", umaze_dataset, "--iterations", "4",
