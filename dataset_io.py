@@ -386,7 +386,7 @@ def read_d4rl_pointmaze(dataset, name: str) -> dict:
     dt = float(np.median(np.concatenate(step_times))) if step_times else float("nan")
     expected = world.physics()["TIMESTEP"] * world.physics()["FRAME_SKIP"]
     if not abs(dt - expected) <= 1e-3 * expected:
-        raise ValueError(f"D4RL format, but its steps take {dt:.4g} s (x_{{t+1}} - x_t = dt "
+        raise ValueError(f"D4RL format, but its steps take {dt:.3g} s (x_{{t+1}} - x_t = dt "
                          f"v_{{t+1}}), the world {world.name} steps {expected:g} s")
     data = {key: np.concatenate(value) for key, value in parts.items()}
     # episode ends: after a step that reaches its goal, where the goal changes, where a Minari

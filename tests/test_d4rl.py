@@ -42,14 +42,16 @@ def waypoint_action(obs, rows, rng):
     return np.clip(action, -1, 1).astype(np.float32)
 
 
-def make_d4rl_dataset(name: str, split: bool, env_id: str = "PointMaze_UMaze-v3"):
+def make_d4rl_dataset(name: str, split: bool, env_id: str = "PointMaze_UMaze-v3",
+                      frame_skip: int = 1, episodes: int = EPISODES, reset_target: bool = True):
     """EPISODES rollouts of STEPS steps in the continuing task, stored as Minari's DataCollector
     stores D4RL's: Dict observations (T+1), infos with success, qpos, qvel and goal (T+1, the
     reset's first); `split` also ends a Minari episode at each success, the next one going on
     from the same observation (what D4RL's generation script asks for)."""
     from minari.data_collector import EpisodeBuffer
-    env = gymnasium.make(env_id, continuing_task=True, reset_target=True,
+    env = gymnasium.make(env_id, continuing_task=True, reset_target=reset_target,
                          max_episode_steps=STEPS)
+    env.unwrapped.point_env.frame_skip = frame_skip
     rows = worlds.maze_map(worlds.maze_of_env_id(env_id))
     rng = np.random.default_rng(0)
     buffers = []
@@ -59,7 +61,7 @@ def make_d4rl_dataset(name: str, split: bool, env_id: str = "PointMaze_UMaze-v3"
                 "qpos": obs["observation"][:2], "qvel": obs["observation"][2:],
                 "goal": obs["desired_goal"]}
 
-    for episode in range(EPISODES):
+    for episode in range(episodes):
         obs, info = env.reset(seed=episode)
         steps = [(obs, None, 0.0, False, False, record(obs, info))]
         for t in range(STEPS):
@@ -89,6 +91,8 @@ def store(tmp_path_factory):
         patch.setenv("MINARI_DATASETS_PATH", path)
         make_d4rl_dataset("D4RL/pointmaze/umaze-v2", split=False)
         make_d4rl_dataset("D4RL/pointmaze/umaze-split-v2", split=True)
+        make_d4rl_dataset("D4RL/pointmaze/umaze-skip2-v2", split=False, frame_skip=2, episodes=1)
+        make_d4rl_dataset("D4RL/pointmaze/umaze-held-v2", split=False, reset_target=False)
         yield path
 
 
@@ -132,6 +136,29 @@ def test_a_d4rl_dataset_of_another_maze_is_refused(store, monkeypatch):
                                          r"world pointmaze-umaze, this run is in pointmaze-large"):
         dataset_io.load_dataset("minari:D4RL/pointmaze/umaze-v2",
                                 worlds.get_world("pointmaze-large"))
+
+
+def test_steps_at_a_goal_held_after_success_are_left_out(store, monkeypatch):
+    """Without reset_target the goal stays after a success; the steps that begin within 0.45 of
+    it are left out, so each Minari episode gives at most one terminal episode of ours."""
+    monkeypatch.setenv("MINARI_DATASETS_PATH", store)
+    data = dataset_io.load_dataset("minari:D4RL/pointmaze/umaze-held-v2",
+                                   worlds.get_world("pointmaze-umaze"))
+    starts = np.append(True, data["episode_ids"][1:] != data["episode_ids"][:-1])
+    begins_at_goal = np.linalg.norm(data["observations"][:, :2] - data["goal_points"], axis=1) \
+        <= worlds.SUCCESS_DISTANCE
+    assert data["meta"]["steps_left_out"] > 0 and not begins_at_goal.any()
+    assert len(data["actions"]) + data["meta"]["steps_left_out"] == EPISODES * STEPS
+    assert data["terminals"].sum() >= 1 and starts.sum() >= data["terminals"].sum()
+
+
+def test_a_d4rl_dataset_of_other_step_times_is_refused(store, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", store)
+    with pytest.raises(ValueError, match=r"^minari:D4RL/pointmaze/umaze-skip2-v2: D4RL format, "
+                                         r"but its steps take 0\.0196 s .* the world "
+                                         r"pointmaze-umaze steps 0\.01 s$"):
+        dataset_io.load_dataset("minari:D4RL/pointmaze/umaze-skip2-v2",
+                                worlds.get_world("pointmaze-umaze"))
 
 
 def test_stage1_trains_on_a_d4rl_dataset_without_expert_options(store, monkeypatch, tmp_path,

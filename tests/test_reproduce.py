@@ -274,3 +274,42 @@ def test_finished_runs_of_the_other_mlp_input_are_refused(tmp_path, capsys):
     assert reproduce.not_reusable(job, "relative") is None
     assert reproduce.not_reusable(job, "paper") == \
         f"{run / 'checkpoint.pt'}: trained with --mlp-input relative, this table has paper"
+
+
+def test_in_another_world_the_jobs_collect_and_train_there():
+    args = reproduce.Args(preset="quick", seeds=2, results="R", data_dir="D",
+                          world="pointmaze-large")
+    jobs = {job.name: job for job in reproduce.build_jobs(args)}
+    rows = {name for row, (name, *_rest) in reproduce.ROWS.items() if row in reproduce.WORLD_ROWS}
+    assert {name.rsplit("-", 2)[0] for name in jobs} == rows | {"hhim_init", "data"}
+    assert len(jobs) == 2 * (1 + 2 * (1 + len(reproduce.WORLD_ROWS)))
+    assert jobs["data-optimal"].done_file == os.path.join("D", "pointmaze-large-optimal.npz")
+    collect = jobs["data-mediocre"].command
+    assert collect[collect.index("--world") + 1] == "pointmaze-large"
+    for job in jobs.values():
+        assert job.command[job.command.index("--world") + 1] == "pointmaze-large", job.name
+    stage1 = jobs["stage1_init-optimal-s1"].command
+    assert stage1[stage1.index("--init") + 1] == os.path.join(
+        "R", "runs", "hhim_init-optimal-s1", "checkpoint.pt")
+    assert stage1[stage1.index("--dataset") + 1] == os.path.join("D", "pointmaze-large-optimal.npz")
+
+
+def test_a_dataset_of_another_world_is_not_reused(tmp_path):
+    path = tmp_path / "optimal.npz"
+    np.savez(path, meta=json.dumps({"world": "pointmaze-large", "physics": {}}))
+    assert reproduce.not_reusable(reproduce.Job("data-optimal", [], str(path))) == \
+        f"{path}: a dataset of the world pointmaze-large, this table is in pointmazenav"
+
+
+def test_another_worlds_table_has_its_rows_and_no_paper_values(tmp_path):
+    runs = tmp_path / "runs"
+    for seed, value in enumerate([0.5, 0.7]):
+        _fake_run(runs, "bc", "optimal", seed, [value] * 3, [value] * 3)
+    report = reproduce.write_report(reproduce.Args(results=str(tmp_path), table_only=True,
+                                                   world="pointmaze-large"), 1.0)
+    assert report.startswith("# Table 1's rows in pointmaze-large")
+    assert "`python reproduce.py --world pointmaze-large --table-only" in report
+    assert "| BC | " + "0.600 +- 0.100 | " * 3 + "- | - | - |" in report
+    assert "| HBCQ |" not in report and "| Stage 1 |" not in report
+    assert "Fidelity" not in report and "HBCQ" not in report
+    assert "H.3 (stage 2 improves on stage 1 w init on mediocre data):" in report
