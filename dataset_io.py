@@ -1,11 +1,11 @@
 """The datasets' files: the schema, writing, loading with validation, and Minari.
 
-A dataset is an .npz of the arrays of DATASET_SCHEMA (and, in a world with goal points, the
-optional "goal_points" of OPTIONAL_SCHEMA) and a `meta` JSON string (dataset_meta) that names its world; load_dataset
-refuses one of another world, or that breaks the schema, its episode structure, the world's
-layouts or its physics. The same arrays go into and come back from the local Minari store
-(save_minari, read_minari; `--dataset minari:NAME`). Schema, validation and Minari:
-docs/datasets.md.
+A dataset is an .npz of the arrays of DATASET_SCHEMA (and those of OPTIONAL_SCHEMA that it has:
+the expert's HL actions, the goal points) and a `meta` JSON string (dataset_meta) that names its
+world; load_dataset refuses one of another world, or that breaks the schema, its episode
+structure, the world's layouts or its physics. The same arrays go into and come back from the
+local Minari store (save_minari, read_minari; `--dataset minari:NAME`), which also reads D4RL's
+PointMaze datasets (read_d4rl_pointmaze). Schema, validation and Minari: docs/datasets.md.
 """
 
 from __future__ import annotations

@@ -114,7 +114,8 @@ def without_episodes(data: dict, held_out: np.ndarray, source: str) -> dict:
     keep = ~np.isin(np.arange(len(data["layout_ids"])), held_out)
     steps = keep[data["episode_ids"]]
     subset = {key: data[key][keep if length == "E" else steps]
-              for key, (_, _, length) in dataset_io.DATASET_SCHEMA.items()}
+              for key, (_, _, length) in {**dataset_io.DATASET_SCHEMA,
+                                          **dataset_io.OPTIONAL_SCHEMA}.items() if key in data}
     subset["episode_ids"] = (np.cumsum(keep) - 1)[data["episode_ids"][steps]]
     subset["meta"] = json.dumps({**data["meta"], "held_out_of": source,
                                  "held_out_episodes": len(held_out)})
