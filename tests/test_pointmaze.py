@@ -122,7 +122,8 @@ def test_a_pointmaze_dataset_goes_through_minari_with_its_goal_points(umaze_data
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     world = worlds.get_world("pointmaze-umaze")
     original = dataset_io.load_dataset(umaze_dataset, world)
-    dataset_io.save_minari("horible/pm-umaze-v0", original)
+    run_main("export_minari.py", "--world", "pointmaze-umaze", "--dataset", umaze_dataset,
+             "--name", "horible/pm-umaze-v0")
     assert minari.load_dataset("horible/pm-umaze-v0").spec.env_spec.id == "PointMaze_UMaze-v3"
     loaded = dataset_io.load_dataset("minari:horible/pm-umaze-v0", world)
     assert set(loaded) == set(original) >= {"goal_points", "expert_options"}
