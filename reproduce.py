@@ -56,6 +56,14 @@ ROWS = {
 # the rows run in a world other than PointMazeNav-v0: the flat rows, HHIM, and HORIBLe-VRN with
 # the stage 1 it refines
 WORLD_ROWS = ("BC", "BC VRN", "ORL", "HHIM", "Stage 1, w init", "HORIBLe-VRN")
+
+
+def table_rows(world: str) -> tuple:
+    """The rows run and tabulated in `world`: every row of ROWS in PointMazeNav-v0, WORLD_ROWS in
+    another world."""
+    return tuple(ROWS) if world == worlds.DEFAULT_WORLD else WORLD_ROWS
+
+
 # preset -> (seeds, iterations per kind, --eval-every divisor, --eval-episodes)
 PRESETS = {
     "quick": (1, {"flat": 1000, "hierarchical": 750, "init": 250, "refinement": 750}, 1, 5),
@@ -135,9 +143,8 @@ def build_jobs(args: Args) -> list[Job]:
                                 os.path.join(out, "results.json"),
                                 [f"data-{dataset}"] + ([f"{needs}-{dataset}-s{seed}"] if needs else [])))
             train("hhim_init", ["hhim.py"], "init")
-            for row, (name, script, kind, needs) in ROWS.items():
-                if own_world or row in WORLD_ROWS:
-                    train(name, script, kind, needs)
+            for row in table_rows(args.world):
+                train(*ROWS[row])
     return jobs
 
 
@@ -293,10 +300,9 @@ def fidelity(table, paper) -> dict:
             "orderings": float(np.mean(same_order)) if same_order else float("nan")}
 
 
-def protocol_section(table, paper, protocol: str) -> list[str]:
-    """The Table 1 of one evaluation protocol: best and last policies, fidelity, verdicts; with
-    `paper` None (another world), the rows of WORLD_ROWS and no paper values or fidelity."""
-    rows = list(ROWS) if paper else list(WORLD_ROWS)
+def protocol_section(table, paper, protocol: str, rows: tuple = tuple(ROWS)) -> list[str]:
+    """The Table 1 of one evaluation protocol: best and last policies of `rows`, fidelity,
+    verdicts; with `paper` None (another world), no paper values and no fidelity."""
     header = ("| row | " + " | ".join(f"{d} {s[-1]}" for d in DATASETS for s in SETTINGS) + " |\n"
               + "|---" * 7 + "|\n")
     headline = " (the headline)" if protocol == PROTOCOLS[0] else ""
@@ -315,24 +321,20 @@ def protocol_section(table, paper, protocol: str) -> list[str]:
                         mine += f" [{pm:.3f} +- {ps:.3f}]"
                     cells.append(mine)
             text.append(f"| {row} | " + " | ".join(cells) + " |\n")
-    if not paper:
-        text.append(f"\n### Hypotheses ({protocol}, best policies; 'holds' = difference > 2 "
-                    f"standard errors)\n\n")
-        return text + [f"- {line}\n" if not line.startswith("H.") else f"\n{line}\n\n"
-                       for line in verdicts(table, rows)]
-    figures = fidelity(table, paper)
-    text.append(f"\n### Fidelity to the paper ({protocol}, best policies' means)\n\n"
-                f"- cells within 0.10 of the paper's value: {figures['within_0.10']}/"
-                f"{figures['cells']}\n"
-                f"- mean absolute deviation from the paper: "
-                f"{figures['mean_absolute_deviation']:.3f}\n"
-                f"- row orderings as in the paper: {figures['orderings']:.2f} (of "
-                f"{figures['pairs']} pairs of rows whose paper values differ by more than 0.05, "
-                f"within a column)\n")
+    if paper:
+        figures = fidelity(table, paper)
+        text.append(f"\n### Fidelity to the paper ({protocol}, best policies' means)\n\n"
+                    f"- cells within 0.10 of the paper's value: {figures['within_0.10']}/"
+                    f"{figures['cells']}\n"
+                    f"- mean absolute deviation from the paper: "
+                    f"{figures['mean_absolute_deviation']:.3f}\n"
+                    f"- row orderings as in the paper: {figures['orderings']:.2f} (of "
+                    f"{figures['pairs']} pairs of rows whose paper values differ by more than "
+                    f"0.05, within a column)\n")
     text.append(f"\n### Hypotheses ({protocol}, best policies; 'holds' = difference > 2 "
                 f"standard errors)\n\n")
     text += [f"- {line}\n" if not line.startswith("H.") else f"\n{line}\n\n"
-             for line in verdicts(table)]
+             for line in verdicts(table, rows)]
     return text
 
 
@@ -367,7 +369,7 @@ def write_report(args: Args, seconds: float) -> str:
             f"actions sampled from the learned Gaussian; \"mean\", their means. The HL acts by "
             f"its argmax and TD3+BC's actor is deterministic under both.\n"]
     for protocol in PROTOCOLS:
-        text += protocol_section(tables[protocol], paper, protocol)
+        text += protocol_section(tables[protocol], paper, protocol, table_rows(args.world))
     others = ", ".join(f"`table1_{p}.png`, `curves_{p}.png` ({p})" for p in PROTOCOLS[1:])
     text.append(f"\nPlots: `table1.png` and `curves.png` ({PROTOCOLS[0]}: best policies, success "
                 f"vs iteration), {others}.\n")
@@ -376,15 +378,17 @@ def write_report(args: Args, seconds: float) -> str:
         f.write(report)
     for protocol in PROTOCOLS:
         suffix = "" if protocol == PROTOCOLS[0] else f"_{protocol}"
-        plot(tables[protocol], paper, args.results, suffix, protocol)
+        plot(tables[protocol], paper, args.results, suffix, protocol, table_rows(args.world))
     return report
 
 
-def plot(table, paper, results_dir, suffix: str = "", protocol: str = PROTOCOLS[0]) -> None:
+def plot(table, paper, results_dir, suffix: str = "", protocol: str = PROTOCOLS[0],
+         rows: tuple = tuple(ROWS)) -> None:
+    """table1.png (the best policies of `rows`, beside the paper's where `paper` is given) and
+    curves.png, with `suffix` before the extension."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    rows = list(ROWS) if paper else list(WORLD_ROWS)
     fig, axes = plt.subplots(2, 3, figsize=(15, 8), sharey=True)
     for d, dataset in enumerate(DATASETS):
         for s, setting in enumerate(SETTINGS):
