@@ -362,9 +362,8 @@ def read_d4rl_pointmaze(dataset, name: str) -> dict:
     storage = dataset.storage
     for episode in storage.get_episodes(range(storage.total_episodes)):
         raw = episode["observations"]
-        states = np.zeros((len(raw["observation"]), 6), dtype=np.float32)
-        states[:, [0, 1]] = worlds.to_cells(raw["observation"][:, :2], len(rows), len(rows[0]))
-        states[:, [3, 4]] = raw["observation"][:, 2:]
+        states = worlds.pointmaze_states(raw["observation"], len(rows),
+                                         len(rows[0])).astype(np.float32)
         goal_points = worlds.to_cells(raw["desired_goal"][1:], len(rows), len(rows[0]))
         reached = (np.linalg.norm(raw["achieved_goal"][1:] - raw["desired_goal"][1:], axis=1)
                    <= worlds.SUCCESS_DISTANCE)

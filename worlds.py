@@ -131,6 +131,16 @@ def to_cells(xy: np.ndarray, rows: int, cols: int) -> np.ndarray:
     return np.asarray(xy) + np.array([cols / 2, rows / 2])
 
 
+def pointmaze_states(observation: np.ndarray, rows: int, cols: int) -> np.ndarray:
+    """PointMaze observations (..., 4) = (x, y, vx, vy) -> our states (..., 6) =
+    [x, y (cell units), 0, vx, vy, 0]: PointMaze has no heading."""
+    observation = np.asarray(observation)
+    states = np.zeros((*observation.shape[:-1], 6), dtype=observation.dtype)
+    states[..., :2] = to_cells(observation[..., :2], rows, cols)
+    states[..., 3:5] = observation[..., 2:]
+    return states
+
+
 def layout_from_map(rows: list) -> np.ndarray:
     """A PointMaze map (R rows of W cells, row 0 at the top) -> our 25 x 25 layout: tile (i, j) =
     column i, row R - 1 - j; tiles beyond the map are wall."""
@@ -183,9 +193,8 @@ class PointMazeAdapter:
         return np.array([self.rows - 1 - int(tile[1]), int(tile[0])])
 
     def _obs(self, raw: dict) -> dict:
-        x, y = to_cells(raw["observation"][:2], self.rows, self.cols)
-        vx, vy = raw["observation"][2:]
-        return {"state": np.array([x, y, 0.0, vx, vy, 0.0]), "goal": self.goal.copy(),
+        return {"state": pointmaze_states(raw["observation"], self.rows, self.cols),
+                "goal": self.goal.copy(),
                 "layout": self.layout_obs.copy(),
                 "goal_point": to_cells(raw["desired_goal"], self.rows, self.cols)}
 
