@@ -13,7 +13,7 @@ protocol, the headline ("sampled") first, each with its fidelity figures and ver
 `--world pointmaze-large` (or medium, umaze) makes the same table in a Gymnasium-Robotics PointMaze
 world, on datasets collected there, for the rows of WORLD_ROWS and without the paper's values.
 
-    python reproduce.py --preset quick            # all rows, 1 seed, short runs (~10 min, 2 cores)
+    python reproduce.py --preset quick            # all rows, 1 seed, short runs (10-30 min, 2 cores)
     python reproduce.py --preset paper            # 10 seeds, the paper's iteration counts
     python reproduce.py --table-only              # rebuild the tables and plots from finished runs
     python reproduce.py --world pointmaze-large --preset quick --seeds 3   # the PointMaze table
