@@ -245,7 +245,11 @@ def aggregate(runs_dir: str, protocol: str = PROTOCOLS[0]) -> dict:
                     "seeds": len(results),
                     "curves": [[{"iteration": p["iteration"], **p[protocol]} for p in r["curve"]]
                                for r in results],
-                    "wall_time_s": sum(r["wall_time_s"] for r in results)}
+                    "wall_time_s": sum(r["wall_time_s"] for r in results),
+                    "option_recovery": [(r["option_accuracy"],
+                                         r["option_accuracy_best_permutation"],
+                                         r["best_permutation"])
+                                        for r in results if "option_accuracy" in r]}
     return table
 
 
@@ -338,6 +342,33 @@ def protocol_section(table, paper, protocol: str, rows: tuple = tuple(ROWS)) -> 
     return text
 
 
+def option_recovery_section(table, rows: tuple = tuple(ROWS)) -> list[str]:
+    """Stage 1's option recovery per row and dataset, over the seeds whose runs measured it:
+    the agreement of the final posterior's argmax (Eq. 4) with the collector's HL actions, as
+    labelled and under the best relabelling, and the seeds whose best relabelling changes no
+    label."""
+    lines = []
+    for row in rows:
+        for dataset in DATASETS:
+            runs = table.get((row, dataset), {}).get("option_recovery")
+            if runs:
+                (labelled, labelled_se), (relabelled, relabelled_se) = (
+                    mean_se([run[k] for run in runs]) for k in (0, 1))
+                identity = sum(list(run[2]) == sorted(run[2]) for run in runs)
+                lines.append(f"| {row} | {dataset} | {labelled:.3f} +- {labelled_se:.3f} | "
+                             f"{relabelled:.3f} +- {relabelled_se:.3f} | "
+                             f"{identity}/{len(runs)} |\n")
+    if not lines:
+        return []
+    return ["\n## Stage 1's option recovery\n\nThe final iteration's posterior argmax (Eq. 4) "
+            "against the collector's HL actions on a fixed subset of the segments, mean +- "
+            "standard error over seeds; under the best permutation of the inferred options' "
+            "labels; the seeds whose best permutation is the identity (options in the "
+            "collector's order North, East, South, West).\n\n"
+            "| row | dataset | option recovery | best permutation | identity |\n"
+            "|---|---|---|---|---|\n", *lines]
+
+
 def write_report(args: Args, seconds: float) -> str:
     runs = os.path.join(args.results, "runs")
     tables = {protocol: aggregate(runs, protocol) for protocol in PROTOCOLS}
@@ -370,6 +401,7 @@ def write_report(args: Args, seconds: float) -> str:
             f"its argmax and TD3+BC's actor is deterministic under both.\n"]
     for protocol in PROTOCOLS:
         text += protocol_section(tables[protocol], paper, protocol, table_rows(args.world))
+    text += option_recovery_section(table, table_rows(args.world))
     others = ", ".join(f"`table1_{p}.png`, `curves_{p}.png` ({p})" for p in PROTOCOLS[1:])
     text.append(f"\nPlots: `table1.png` and `curves.png` ({PROTOCOLS[0]}: best policies, success "
                 f"vs iteration), {others}.\n")

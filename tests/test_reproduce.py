@@ -93,9 +93,9 @@ def test_mean_and_standard_error_against_a_hand_computation():
     assert reproduce.mean_se([0.4]) == (0.4, 0.0)
 
 
-def _fake_run(runs, name, dataset, seed, best, last):
+def _fake_run(runs, name, dataset, seed, best, last, **extra):
     """A finished run's results.json: `best` and `last` under the sampled protocol, half of
-    them under the mean protocol."""
+    them under the mean protocol; `extra`: more of its fields."""
     folder = runs / f"{name}-{dataset}-s{seed}"
     folder.mkdir(parents=True)
     settings = ("setting_1", "setting_2", "setting_3")
@@ -103,7 +103,7 @@ def _fake_run(runs, name, dataset, seed, best, last):
     protocols = {p: {"best": {s: v * f for s, v in zip(settings, best)},
                      "last": {s: v * f for s, v in zip(settings, last)}} for p, f in halved.items()}
     curve = [{"iteration": 10, **{p: protocols[p]["last"] for p in halved}}]
-    json.dump({**protocols, "curve": curve, "wall_time_s": 60.0},
+    json.dump({**protocols, "curve": curve, "wall_time_s": 60.0, **extra},
               open(folder / "results.json", "w"))
 
 
@@ -146,6 +146,23 @@ def test_table_and_verdicts_are_computed_from_the_runs(tmp_path):
     assert sampled.count("row orderings as in the paper") == mean.count("row orderings") == 1
     for name in ("table1.md", "table1.png", "curves.png", "table1_mean.png", "curves_mean.png"):
         assert (tmp_path / name).exists(), name
+
+
+def test_option_recovery_is_averaged_over_the_runs_that_measured_it(tmp_path):
+    runs = tmp_path / "runs"
+    for seed, (labelled, relabelled, permutation) in enumerate(
+            [(0.9, 0.9, [0, 1, 2, 3]), (0.3, 0.5, [2, 1, 0, 3])]):
+        _fake_run(runs, "stage1_init", "optimal", seed, [0.5] * 3, [0.5] * 3,
+                  option_accuracy=labelled, option_accuracy_best_permutation=relabelled,
+                  best_permutation=permutation)
+    _fake_run(runs, "stage1", "mediocre", 0, [0.5] * 3, [0.5] * 3)  # a dataset without options
+    _fake_run(runs, "bc", "optimal", 0, [0.5] * 3, [0.5] * 3)
+    section = "".join(reproduce.option_recovery_section(reproduce.aggregate(str(runs))))
+    assert "| Stage 1, w init | optimal | 0.600 +- 0.300 | 0.700 +- 0.200 | 1/2 |" in section
+    assert "| Stage 1 |" not in section and "| BC |" not in section
+    report = reproduce.write_report(reproduce.Args(results=str(tmp_path), table_only=True), 1.0)
+    assert section in report
+    assert reproduce.option_recovery_section(reproduce.aggregate(str(tmp_path / "none"))) == []
 
 
 def test_dask_local_cluster_runs_the_same_jobs(tmp_path):
