@@ -202,13 +202,16 @@ def test_tiny_end_to_end_run(tmp_path, capsys):
     assert result.returncode == 0, result.stderr[-2000:]
     assert "20 jobs, 14 already done, 6 to run" in result.stdout
     assert "FAILED" not in result.stdout and "did not finish" not in result.stdout
-    table = (results / "table1.md").read_text()
+    table, recovery = (results / "table1.md").read_text().split("## Stage 1's option recovery")
     for row in reproduce.ROWS:
         assert f"| {row} | " in table and f"| {row} | - " not in table
         assert table.count(f"| {row} | ") == 4  # best and last policies of both protocols
     for row in reproduce.ROWS:  # the mediocre columns: the finished runs' 0.25
         best = next(line for line in table.splitlines() if line.startswith(f"| {row} | "))
         assert best.split(" | ")[4].startswith("0.250"), best
+    # the stage-1 runs on optimal data measured it; the finished mediocre runs did not
+    rows = [line.split(" | ")[:2] for line in recovery.splitlines() if line.startswith("| Stage")]
+    assert rows == [["| Stage 1", "optimal"], ["| Stage 1, w init", "optimal"]]
     assert (results / "table1.png").exists() and (results / "curves.png").exists()
     capsys.readouterr()
     reproduce.main(cli.parse(reproduce.Args, command[1:]))  # resumes: nothing left to run
