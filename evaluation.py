@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from common import (DIRECTIONS, NUM_OPTIONS, EpisodeMaps, H, mlp_input, point_targets, tiles_of,
-                    vrn_input)
+from common import (DIRECTIONS, NUM_DATA_LAYOUTS, NUM_OPTIONS, EpisodeMaps, H, mlp_input,
+                    point_targets, tiles_of, vrn_input)
 from networks import (BCQ_THRESHOLD, VRN, GaussianMLP, Network, bcq_allowed, constrained_argmax,
                       device_of, readout)
 from worlds import POINTMAZENAV, World
@@ -243,17 +243,21 @@ def evaluate(policy: Policy, episodes: list, seed: int, protocol: str = "mean",
             "successes": result.successes.tolist(), "lengths": result.lengths.tolist()}
 
 
-def setting_episodes(setting: int, per_layout: int, seed: int,
-                     world: World = POINTMAZENAV) -> tuple[list, int]:
-    """What `evaluate_settings(..., seed)` runs for one setting: its episodes and the reset seed."""
-    return evaluation_episodes(setting, per_layout, seed, world), seed + 1000 * setting
+def setting_episodes(setting: int, per_layout: int, seed: int, world: World = POINTMAZENAV,
+                     layouts: int = NUM_DATA_LAYOUTS) -> tuple[list, int]:
+    """What `evaluate_settings(..., seed)` runs for one setting: its episodes and the reset seed.
+    With `layouts` below 12, only the first `layouts * per_layout` of the episodes (those of the
+    setting's first `layouts` layouts in PointMazeNav-v0), with the same reset seeds."""
+    episodes = evaluation_episodes(setting, per_layout, seed, world)
+    return episodes[: layouts * per_layout], seed + 1000 * setting
 
 
 def evaluate_settings(policy: Policy, per_layout: int, seed: int, protocol: str = "mean",
-                      world: World = POINTMAZENAV) -> dict:
-    """{setting: evaluate(...)} for the three settings, `per_layout` episodes per layout."""
-    return {s: evaluate(policy, *setting_episodes(s, per_layout, seed, world), protocol, world)
-            for s in (1, 2, 3)}
+                      world: World = POINTMAZENAV, layouts: int = NUM_DATA_LAYOUTS) -> dict:
+    """{setting: evaluate(...)} for the three settings, `per_layout` episodes on each of
+    `layouts` layouts (see setting_episodes)."""
+    return {s: evaluate(policy, *setting_episodes(s, per_layout, seed, world, layouts), protocol,
+                        world) for s in (1, 2, 3)}
 
 
 EVAL_SEED = 10**6  # evaluation episodes are seeded apart from training: see eval_seed

@@ -20,8 +20,9 @@ import numpy as np
 import torch
 
 from checkpoints import load_checkpoint_or_exit, policy_from_entry, save_checkpoint
-from cli import (AT_LEAST_1, NON_NEGATIVE, POSITIVE, UNIT, UNIT_OPEN_LOW, check_writable,
+from cli import (AT_LEAST_1, NON_NEGATIVE, POSITIVE, UNIT, UNIT_OPEN_LOW, Range, check_writable,
                  exit_with_error)
+from common import NUM_DATA_LAYOUTS
 from dataset_io import MINARI_PREFIX, load_dataset_or_exit
 from evaluation import PROTOCOLS, Policy, eval_seed, evaluate_settings
 from networks import BCQ_THRESHOLD, VALUE_SCALE
@@ -32,7 +33,8 @@ from worlds import DEFAULT_WORLD, World, WorldName, get_world
 class TrainArgs:
     RANGES: ClassVar[dict] = {"iterations": AT_LEAST_1, "batch_size": AT_LEAST_1,
                               "seed": NON_NEGATIVE, "eval_every": AT_LEAST_1,
-                              "eval_episodes": AT_LEAST_1}
+                              "eval_episodes": AT_LEAST_1,
+                              "eval_layouts": Range(1, NUM_DATA_LAYOUTS)}
     dataset: str = "optimal.npz"
     """the dataset to learn from: an .npz (collect_data.py writes one), or minari:NAME from the
     local Minari store (export_minari.py)"""
@@ -52,6 +54,9 @@ class TrainArgs:
     eval_episodes: int = 10
     """evaluation episodes per layout in each setting (12 layouts: 120 per setting; PointMaze
     worlds run as many)"""
+    eval_layouts: int = NUM_DATA_LAYOUTS
+    """evaluate on the first this many of each setting's 12 layouts (Sect. 5.4 has all 12; fewer:
+    a quicker, coarser check; PointMaze worlds: this many times --eval-episodes pairs)"""
     out: str | None = None
     """run folder for checkpoint.pt and results.json (default: runs/ALGORITHM-DATASET-sSEED)"""
     overwrite: bool = False
@@ -140,7 +145,7 @@ def eval_policy_settings(policy: Policy, args: TrainArgs) -> dict:
     both protocols."""
     return {protocol: {f"setting_{s}": r["success_rate"] for s, r in
                        evaluate_settings(policy, args.eval_episodes, eval_seed(args.seed),
-                                         protocol, world_of(args)).items()}
+                                         protocol, world_of(args), args.eval_layouts).items()}
             for protocol in PROTOCOLS}
 
 

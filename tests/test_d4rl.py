@@ -167,7 +167,7 @@ def test_stage1_trains_on_a_d4rl_dataset_without_expert_options(store, monkeypat
     out = tmp_path / "stage1"
     run_main("horible_stage1.py", "--world", "pointmaze-umaze", "--dataset",
              "minari:D4RL/pointmaze/umaze-v2", "--iterations", "2", "--eval-every", "2",
-             "--eval-episodes", "1", "--batch-size", "8", "--out", out)
+             "--eval-episodes", "1", "--eval-layouts", "1", "--batch-size", "8", "--out", out)
     assert "the dataset has no expert options: no option recovery" in capsys.readouterr().out
     results = json.load(open(out / "results.json"))
     assert results["world"] == "pointmaze-umaze" and results["curve"][-1]["iteration"] == 2

@@ -16,7 +16,8 @@ import harness
 import networks
 from conftest import run_main, run_script
 
-TINY = ["--iterations", "30", "--eval-every", "15", "--eval-episodes", "1", "--batch-size", "32"]
+TINY = ["--iterations", "30", "--eval-every", "15", "--eval-episodes", "1", "--eval-layouts", "1",
+        "--batch-size", "32"]
 
 
 def test_gaussian_log_prob_matches_torch_distributions():
@@ -127,14 +128,15 @@ def test_script_trains_saves_and_reloads(tiny_dataset, tmp_path, script, extra, 
     if algorithm == "bc_vrn":
         return  # bc.py's --eval-only is checked on its MLP form
     capsys.readouterr()
-    run_main(script, "--eval-only", "--checkpoint", f"{out}/checkpoint.pt", "--eval-episodes", "1")
+    run_main(script, "--eval-only", "--checkpoint", f"{out}/checkpoint.pt", "--eval-episodes", "1",
+             "--eval-layouts", "1")
     rates = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["success_rate"]
     results = json.load(open(os.path.join(out, "results.json")))
     assert rates == {protocol: results[protocol]["last"] for protocol in evaluation.PROTOCOLS}
     if algorithm == "bc":  # the best checkpoint is the policy of the best evaluation
         capsys.readouterr()
         run_main(script, "--eval-only", "--checkpoint", f"{out}/best_sampled.pt",
-                 "--eval-episodes", "1")
+                 "--eval-episodes", "1", "--eval-layouts", "1")
         rates = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["success_rate"]
         assert rates["sampled"] == results["sampled"]["best"]
     if algorithm == "td3_bc":  # a deterministic actor acts alike under both protocols

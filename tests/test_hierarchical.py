@@ -20,7 +20,8 @@ import networks
 import plot_options
 from conftest import main_exit, run_main
 
-TINY = ["--iterations", "20", "--eval-every", "20", "--eval-episodes", "1", "--batch-size", "16"]
+TINY = ["--iterations", "20", "--eval-every", "20", "--eval-episodes", "1", "--eval-layouts", "1",
+        "--batch-size", "16"]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -344,7 +345,8 @@ def test_eval_only_reproduces_the_final_evaluation(runs, script, algorithm, caps
     under both protocols. With one evaluation, each protocol's best checkpoint is that policy."""
     path = f"{runs[algorithm]}/checkpoint.pt"
     capsys.readouterr()
-    run_main(script, "--eval-only", "--checkpoint", path, "--eval-episodes", "1")
+    run_main(script, "--eval-only", "--checkpoint", path, "--eval-episodes", "1", "--eval-layouts",
+             "1")
     rates = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["success_rate"]
     with open(f"{runs[algorithm]}/results.json") as f:
         results = json.load(f)

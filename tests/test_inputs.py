@@ -57,6 +57,7 @@ BAD_NUMBERS = [
     (bc, ["--eval-every", "0"], "--eval-every 0: must be >= 1"),
     (bc, ["--batch-size", "0"], "--batch-size 0: must be >= 1"),
     (bc, ["--eval-episodes", "0"], "--eval-episodes 0: must be >= 1"),
+    (hhim, ["--eval-layouts", "13"], "--eval-layouts 13: must be in [1, 12]"),
     (bc, ["--seed", "-1"], "--seed -1: must be >= 0"),
     (bc, ["--learning-rate", "0"], "--learning-rate 0.0: must be > 0"),
     (td3_bc, ["--learning-rate", "inf"], "--learning-rate inf: must be > 0"),

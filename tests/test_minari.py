@@ -74,7 +74,7 @@ def test_training_script_reads_a_minari_dataset(store, tmp_path, monkeypatch):
     out = tmp_path / "bc"
     monkeypatch.setenv("MINARI_DATASETS_PATH", store)
     run_main("bc.py", "--dataset", f"minari:{NAME}", "--iterations", "2", "--eval-every", "2",
-             "--eval-episodes", "1", "--batch-size", "8", "--out", out)
+             "--eval-episodes", "1", "--eval-layouts", "1", "--batch-size", "8", "--out", out)
     results = json.load(open(out / "results.json"))
     assert results["dataset"] == f"minari:{NAME}" and results["curve"][-1]["iteration"] == 2
 

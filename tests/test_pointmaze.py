@@ -135,7 +135,8 @@ def test_a_pointmaze_dataset_goes_through_minari_with_its_goal_points(umaze_data
 def test_training_in_a_pointmaze_world_writes_a_checkpoint_that_reloads(umaze_dataset, tmp_path,
                                                                        capsys):
     shared = ["--world", "pointmaze-umaze", "--dataset", umaze_dataset, "--iterations", "4",
-              "--eval-every", "4", "--eval-episodes", "1", "--batch-size", "8"]
+              "--eval-every", "4", "--eval-episodes", "1", "--eval-layouts", "1",
+              "--batch-size", "8"]
     run_main("hhim.py", *shared, "--out", tmp_path / "hhim")
     run_main("horible_stage1.py", *shared, "--init", tmp_path / "hhim" / "checkpoint.pt",
              "--out", tmp_path / "stage1")

@@ -21,7 +21,8 @@ from conftest import ROOT, main_exit, run_main
 
 sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
 
-TINY = ["--iterations", "4", "--eval-every", "4", "--eval-episodes", "1", "--batch-size", "16"]
+TINY = ["--iterations", "4", "--eval-every", "4", "--eval-episodes", "1", "--eval-layouts", "1",
+        "--batch-size", "16"]
 MEAN, STD = np.array([0.3, -0.2], dtype=np.float32), np.array([0.1, 0.05], dtype=np.float32)
 
 

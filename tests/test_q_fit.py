@@ -75,7 +75,8 @@ def test_a_tiny_run_trains_stage2_without_the_held_out_episodes_and_fits_q(tiny_
     out = tmp_path / "run"
     record = q_fit.main(cli.parse(q_fit.Args, [
         "--dataset", tiny_dataset, "--stage1", stage1, "--holdout-episodes", "4",
-        "--iterations", "20", "--eval-every", "20", "--eval-episodes", "1", "--batch-size", "16",
+        "--iterations", "20", "--eval-every", "20", "--eval-episodes", "1", "--eval-layouts", "1",
+        "--batch-size", "16",
         "--out", str(out)]))
     with open(out / "q_fit.json") as f:
         assert json.load(f) == record

@@ -197,7 +197,7 @@ def test_tiny_end_to_end_run(tmp_path, capsys):
         if kind == "flat":
             _fake_run(results / "runs", name, "optimal", 0, [0.5] * 3, [0.5] * 3)
     command = ["reproduce.py", "--preset", "smoke", "--results", str(results), "--data-dir",
-               str(data_dir), "--workers", "2", "--extra=--batch-size 8"]
+               str(data_dir), "--workers", "2", "--extra=--batch-size 8 --eval-layouts 1"]
     result = run_script(*command, timeout=600)
     assert result.returncode == 0, result.stderr[-2000:]
     assert "20 jobs, 14 already done, 6 to run" in result.stdout

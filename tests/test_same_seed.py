@@ -1,20 +1,22 @@
 """Same seed, same numbers, for one script of each kind: bc.py (flat), hhim.py (hierarchical
 imitation) and horible_stage2.py (refinement, from a horible_stage1.py run over the hhim one).
 
-Each runs in process with a fixed seed on the tiny dataset (bc twice: both runs must end with
-identical checkpoint weights and identical learning curves). The figures of these runs are held
-against FIGURES: those of the same runs made with the code before common.py was split into
-modules and before the world interface (worlds.py), so that neither is shown to change a number
-of PointMazeNav-v0. A run's weights enter as the sum and
-the sum of absolute values of each network's weights (float64), held to a relative tolerance of
-1e-6; the curves' success rates to one episode of the 12 per setting (1/12), so that a machine
-whose float rounding differs in the last bits (it can flip a borderline episode of a rollout) does
-not fail them. FIGURES were recorded with torch 2.13.0+cpu and mujoco 4.1.0 on the project's 2-core
+Each runs in process with a fixed seed on the tiny dataset, its evaluations during training on one
+layout per setting (--eval-layouts 1; bc twice: both runs must end with identical checkpoint
+weights and identical learning curves). The figures of these runs are held against FIGURES: those
+of the same runs made with the code before common.py was split into modules and before the world
+interface (worlds.py), so that neither is shown to change a number of PointMazeNav-v0. A run's
+weights enter as the sum and the sum of absolute values of each network's weights (float64), held
+to a relative tolerance of 1e-6 (they show that the evaluations during training leave the
+training alone); its final policy, reloaded from checkpoint.pt, is evaluated on all 12 layouts of
+each setting with mean actions (the only protocol before the split) and held against the last
+point of the recorded curve to one episode of the 12 per setting (1/12), so that a machine whose
+float rounding differs in the last bits (it can flip a borderline episode of a rollout) does not
+fail them. FIGURES were recorded with torch 2.13.0+cpu and mujoco 4.1.0 on the project's 2-core
 machines with one torch thread (as the tests run), once per torch CPU capability (AVX512, AVX2);
 under other versions or another capability the comparison with FIGURES is skipped (bc's
 twice-with-the-same-seed check still runs).
 """
-
 import json
 import os
 
@@ -22,9 +24,12 @@ import mujoco
 import pytest
 import torch
 
+import checkpoints
+import evaluation
 from conftest import run_main
 
-TINY = ["--eval-episodes", "1", "--seed", "5"]
+SEED = 5
+TINY = ["--eval-episodes", "1", "--eval-layouts", "1", "--seed", str(SEED)]
 FLAT = ["--iterations", "30", "--eval-every", "15", "--batch-size", "32"]
 HIERARCHICAL = ["--iterations", "20", "--eval-every", "10", "--batch-size", "16"]
 
@@ -118,7 +123,7 @@ FIGURES = {
 
 def fingerprint(folder) -> dict:
     """The weights of a run's checkpoint, as (sum, sum of absolute values) per network, and its
-    learning curve."""
+    learning curve (one layout per setting)."""
     checkpoint = torch.load(os.path.join(folder, "checkpoint.pt"), map_location="cpu",
                             weights_only=True)
     weights = {}
@@ -147,12 +152,17 @@ def runs(tiny_dataset, tmp_path_factory):
     prints = {"bc": [fingerprint(root / f"bc{k}") for k in (0, 1)]}
     for name in ("hhim", "horible_stage1", "horible_stage2"):
         prints[name] = [fingerprint(root / name)]
+    for name in prints:  # the final policy on the full setting episodes, as recorded
+        policy = checkpoints.load_policy(str(root / ("bc0" if name == "bc" else name) /
+                                             "checkpoint.pt"))
+        rates = evaluation.evaluate_settings(policy, 1, evaluation.eval_seed(SEED), "mean")
+        prints[name][0]["final"] = {f"setting_{s}": r["success_rate"] for s, r in rates.items()}
     return prints
 
 
 def test_the_same_seed_gives_the_same_weights_and_curve(runs):
     first, second = runs["bc"]
-    assert first == second
+    assert first["weights"] == second["weights"] and first["curve"] == second["curve"]
     assert len(first["curve"]) == 2
 
 
@@ -171,6 +181,6 @@ def test_the_figures_are_those_of_the_code_before_the_split(runs, script):
         assert got["weights"][key] == pytest.approx(sums, rel=1e-6), key
     assert [point["iteration"] for point in got["curve"]] == \
         [point["iteration"] for point in recorded["curve"]]
-    for point, expected in zip(got["curve"], recorded["curve"]):
-        for setting in ("setting_1", "setting_2", "setting_3"):
-            assert point["mean"][setting] == pytest.approx(expected[setting], abs=1 / 12 + 1e-9)
+    for setting in ("setting_1", "setting_2", "setting_3"):
+        assert got["final"][setting] == pytest.approx(recorded["curve"][-1][setting],
+                                                      abs=1 / 12 + 1e-9), setting

@@ -26,7 +26,8 @@ def test_event_file_holds_the_tags_the_readme_lists(tiny_dataset, tmp_path, scri
     (out / "results.json").write_text("{}")  # a finished run that --overwrite replaces
     (out / "events.out.tfevents.0.stale").write_bytes(b"an old run's curves")
     run_main(script, "--dataset", tiny_dataset, "--iterations", "100", "--eval-every", "100",
-             "--eval-episodes", "1", "--batch-size", "8", "--out", out, "--overwrite")
+             "--eval-episodes", "1", "--eval-layouts", "1", "--batch-size", "8", "--out", out,
+             "--overwrite")
     assert json.load(open(out / "results.json"))["curve"][-1]["iteration"] == 100
     events = glob.glob(str(out / "events.out.tfevents.*"))
     assert len(events) == 1 and not events[0].endswith(".stale"), events

@@ -149,6 +149,15 @@ def test_evaluation_episodes():
     assert episodes != evaluation.evaluation_episodes(3, per_layout=10, seed=2)
 
 
+def test_an_evaluation_on_fewer_layouts_runs_the_first_layouts_episodes():
+    full, reset_seed = evaluation.setting_episodes(2, 3, seed=7)
+    assert [lid for lid, _, _ in full] == [lid for lid in dict.fromkeys(l for l, _, _ in full)
+                                           for _ in range(3)]  # layout by layout, 3 each
+    fewer, fewer_seed = evaluation.setting_episodes(2, 3, seed=7, layouts=2)
+    assert fewer == full[:6] and fewer_seed == reset_seed
+    assert len({lid for lid, _, _ in fewer}) == 2
+
+
 def _segments(tiles, ends, horizon=3):
     return common.hl_segments(np.array(tiles), np.array(ends, dtype=bool), horizon).tolist()
 
