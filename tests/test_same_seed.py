@@ -17,6 +17,7 @@ machines with one torch thread (as the tests run), once per torch CPU capability
 under other versions or another capability the comparison with FIGURES is skipped (bc's
 twice-with-the-same-seed check still runs).
 """
+
 import json
 import os
 
