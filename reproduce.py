@@ -283,25 +283,37 @@ def verdicts(table, rows=tuple(ROWS)) -> list[str]:
     return lines
 
 
+FAR = 0.15  # a row this far from the paper in most of its columns gets a row ablation
+
+
 def fidelity(table, paper) -> dict:
     """How close the best policies' means are to the paper's Table 1: the cells within 0.10 of
     the paper's value, the mean absolute deviation, and the fraction of row orderings as in the
     paper (in every column, the pairs of rows whose paper values differ by more than 0.05; a tie
-    of ours counts as a different ordering)."""
+    of ours counts as a different ordering); per row, ours minus the paper's in each column
+    (None where the row has no runs), and the rows more than FAR from the paper in most of the
+    columns they have."""
     deviations, same_order = [], []
+    signed = {row: [None] * (len(DATASETS) * len(SETTINGS)) for row in ROWS}
     for d, dataset in enumerate(DATASETS):
         for s, setting in enumerate(SETTINGS):
             column = {row: (table[row, dataset]["best"][setting][0], paper[row][3 * d + s][0])
                       for row in ROWS if (row, dataset) in table}
+            for row, (ours, theirs) in column.items():
+                signed[row][3 * d + s] = ours - theirs
             deviations += [abs(ours - theirs) for ours, theirs in column.values()]
             for (ours_a, paper_a), (ours_b, paper_b) in itertools.combinations(column.values(), 2):
                 if abs(paper_a - paper_b) > 0.05:
                     same_order.append((ours_a - ours_b) * (paper_a - paper_b) > 0)
+    far = [row for row, values in signed.items()
+           if 2 * sum(v is not None and abs(v) > FAR for v in values)
+           > sum(v is not None for v in values)]
     return {"cells": len(deviations),
             "within_0.10": int(sum(deviation <= 0.10 + 1e-12 for deviation in deviations)),
             "mean_absolute_deviation": float(np.mean(deviations)) if deviations else float("nan"),
             "pairs": len(same_order),
-            "orderings": float(np.mean(same_order)) if same_order else float("nan")}
+            "orderings": float(np.mean(same_order)) if same_order else float("nan"),
+            "signed": signed, "far_rows": far}
 
 
 def protocol_section(table, paper, protocol: str, rows: tuple = tuple(ROWS)) -> list[str]:
@@ -334,7 +346,14 @@ def protocol_section(table, paper, protocol: str, rows: tuple = tuple(ROWS)) -> 
                     f"{figures['mean_absolute_deviation']:.3f}\n"
                     f"- row orderings as in the paper: {figures['orderings']:.2f} (of "
                     f"{figures['pairs']} pairs of rows whose paper values differ by more than "
-                    f"0.05, within a column)\n")
+                    f"0.05, within a column)\n"
+                    f"- rows more than {FAR} from the paper in most of their columns: "
+                    f"{', '.join(figures['far_rows']) or 'none'}\n\n"
+                    f"Ours minus the paper's, settings 1 / 2 / 3:\n\n"
+                    f"| row | optimal | mediocre |\n|---|---|---|\n")
+        for row in rows:
+            values = [f"{v:+.2f}" if v is not None else "-" for v in figures["signed"][row]]
+            text.append(f"| {row} | {' / '.join(values[:3])} | {' / '.join(values[3:])} |\n")
     text.append(f"\n### Hypotheses ({protocol}, best policies; 'holds' = difference > 2 "
                 f"standard errors)\n\n")
     text += [f"- {line}\n" if not line.startswith("H.") else f"\n{line}\n\n"

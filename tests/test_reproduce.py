@@ -245,6 +245,11 @@ def test_fidelity_figures_against_a_hand_made_table():
     # pairs with paper gap > 0.05: optimal 1 (BC > VRN: ours too), mediocre 1-3 (BC < VRN:
     # ours 0.2 < 0.5 twice, 0.5 = 0.5 a tie); optimal 2 and 3 gaps are 0 and 0.02
     assert figures["pairs"] == 4 and figures["orderings"] == pytest.approx(3 / 4)
+    assert figures["signed"]["BC"] == pytest.approx([-0.05, 0.2, -0.42, 0.0, 0.0, 0.3])
+    assert figures["signed"]["HHIM"] == [None] * 6
+    assert figures["far_rows"] == []  # BC is more than 0.15 off in 3 of its 6 columns: not most
+    table["BC", "mediocre"]["best"]["setting_1"] = (0.0, 0.0)  # now 4 of 6
+    assert reproduce.fidelity(table, paper)["far_rows"] == ["BC"]
 
 
 def test_a_failed_job_still_writes_the_table_then_exits_1(tmp_path, monkeypatch, capsys):
