@@ -205,7 +205,8 @@ def test_tiny_end_to_end_run(tmp_path, capsys):
     table, recovery = (results / "table1.md").read_text().split("## Stage 1's option recovery")
     for row in reproduce.ROWS:
         assert f"| {row} | " in table and f"| {row} | - " not in table
-        assert table.count(f"| {row} | ") == 4  # best and last policies of both protocols
+        # best and last policies, and the deviations from the paper, of both protocols
+        assert table.count(f"| {row} | ") == 6
     for row in reproduce.ROWS:  # the mediocre columns: the finished runs' 0.25
         best = next(line for line in table.splitlines() if line.startswith(f"| {row} | "))
         assert best.split(" | ")[4].startswith("0.250"), best
