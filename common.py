@@ -292,8 +292,8 @@ class HLData:
     discounts: np.ndarray  # (S,) gamma^Z = gamma^(h_{i+1} - h_i), Eq. (5)
     dones: np.ndarray  # (S,) 1 only where the segment ends at the goal (a time limit bootstraps)
     labels: np.ndarray  # (S,) heuristic HL labels o-bar (Sect. 5.3), see heuristic_labels
-    # (S,) the expert's HL action: diagnostics only, never trained on; None where the dataset has
-    # no expert options (D4RL's)
+    # (S,) the expert's HL action: diagnostics only, never trained on (but by hhim.py's --labels
+    # collector ablation); None where the dataset has no expert options (D4RL's)
     expert_options: np.ndarray | None
     maps: EpisodeMaps
     observations: np.ndarray  # (N, 6) and actions (N, 2) of the dataset, indexed by `steps`

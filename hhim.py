@@ -8,12 +8,13 @@ horible_stage1.py), for which the paper runs 2500 iterations instead of the defa
 
     python hhim.py --dataset optimal.npz
     python hhim.py --dataset optimal.npz --iterations 2500 --out runs/hhim-init-optimal-s0
+    python hhim.py --dataset optimal.npz --labels collector   # ablation: the collector's HL actions
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import ClassVar
+from dataclasses import dataclass, replace
+from typing import ClassVar, Literal
 
 import numpy as np
 import torch
@@ -38,6 +39,10 @@ class Args(harness.VRNArgs):
     """HL segments per gradient step (each with up to H LL steps)"""
     learning_rate: float = 3e-4
     """Adam learning rate of both levels"""
+    labels: Literal["heuristic", "collector"] = "heuristic"
+    """the labels o-bar: heuristic (Sect. 5.3, the direction of each segment's tile change) or
+    collector (the collector's own HL actions, the dataset's expert options: an ablation that
+    shows what the heuristic labels cost)"""
 
 
 def hhim_losses(hl: networks.VRN, ll: networks.GaussianMLP, segments: common.HLData,
@@ -63,6 +68,11 @@ def main(args: Args) -> None:
     device = harness.train_device(args)
     segments = common.hl_dataset(harness.load_training_data(args),
                                  horizon=harness.world_of(args).subgoal_horizon)
+    if args.labels == "collector":
+        if segments.expert_options is None:
+            cli.exit_with_error(f"--labels collector: {args.dataset} has no expert options (the "
+                                "collector's HL actions)")
+        segments = replace(segments, labels=segments.expert_options)
 
     hl = networks.VRN(residual=args.vrn_residual).to(device)
     ll = networks.GaussianMLP(mlp_input=args.mlp_input)

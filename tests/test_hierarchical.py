@@ -316,6 +316,33 @@ def test_hbcq_learns_its_own_imitation_model_and_keeps_the_stage1_ll(runs):
     assert (_weights(policy["hl"]) - _weights(stage1["hl"])).abs().max() > 0.05  # Q from scratch
 
 
+def test_hhim_learns_the_collectors_hl_actions_only_with_labels_collector(tiny_dataset, tmp_path,
+                                                                         monkeypatch, capsys):
+    """--labels collector, the ablation: the losses see the dataset's expert options as o-bar; a
+    dataset without them is a one-line error."""
+    seen = []
+
+    def spy(hl, ll, segments, index):
+        seen.append((segments.labels, segments.expert_options))
+        return losses(hl, ll, segments, index)
+
+    losses = hhim.hhim_losses
+    monkeypatch.setattr(hhim, "hhim_losses", spy)
+    for labels in ("heuristic", "collector"):
+        run_main("hhim.py", "--dataset", tiny_dataset, *TINY, "--iterations", "1", "--labels",
+                 labels, "--out", tmp_path / labels)
+    (heuristic, expert), (collector, _) = seen
+    assert np.array_equal(collector, expert) and not np.array_equal(heuristic, expert)
+    data = dict(np.load(tiny_dataset))
+    del data["expert_options"]
+    np.savez(tmp_path / "no_options.npz", **data)
+    capsys.readouterr()
+    code, stderr = main_exit(capsys, "hhim.py", "--dataset", tmp_path / "no_options.npz",
+                             "--labels", "collector", "--out", tmp_path / "x")
+    assert code == 2 and stderr.count("\n") == 1 and "has no expert options" in stderr
+    assert not (tmp_path / "x").exists()
+
+
 def test_hbcq_takes_an_hhim_ll_only_when_it_learns_q_from_scratch(runs, tiny_dataset, tmp_path,
                                                                  capsys):
     hhim_checkpoint = f"{runs['hhim']}/checkpoint.pt"
