@@ -293,7 +293,7 @@ def fidelity(table, paper) -> dict:
     of ours counts as a different ordering); per row, ours minus the paper's in each column
     (None where the row has no runs), and the rows more than FAR from the paper in most of the
     columns they have."""
-    deviations, same_order = [], []
+    same_order = []
     signed = {row: [None] * (len(DATASETS) * len(SETTINGS)) for row in ROWS}
     for d, dataset in enumerate(DATASETS):
         for s, setting in enumerate(SETTINGS):
@@ -301,10 +301,10 @@ def fidelity(table, paper) -> dict:
                       for row in ROWS if (row, dataset) in table}
             for row, (ours, theirs) in column.items():
                 signed[row][3 * d + s] = ours - theirs
-            deviations += [abs(ours - theirs) for ours, theirs in column.values()]
             for (ours_a, paper_a), (ours_b, paper_b) in itertools.combinations(column.values(), 2):
                 if abs(paper_a - paper_b) > 0.05:
                     same_order.append((ours_a - ours_b) * (paper_a - paper_b) > 0)
+    deviations = [abs(v) for values in signed.values() for v in values if v is not None]
     far = [row for row, values in signed.items()
            if 2 * sum(v is not None and abs(v) > FAR for v in values)
            > sum(v is not None for v in values)]
