@@ -9,8 +9,8 @@ interface (worlds.py), so that neither is shown to change a number of PointMazeN
 weights enter as the sum and the sum of absolute values of each network's weights (float64), held
 to a relative tolerance of 1e-6 (they show that the evaluations during training leave the
 training alone); its final policy, reloaded from checkpoint.pt, is evaluated on all 12 layouts of
-each setting with mean actions (the only protocol before the split) and held against the last
-point of the recorded curve to one episode of the 12 per setting (1/12), so that a machine whose
+each setting with mean actions (the only protocol before the split) and held against the
+recorded final evaluation to one episode of the 12 per setting (1/12), so that a machine whose
 float rounding differs in the last bits (it can flip a borderline episode of a rollout) does not
 fail them. FIGURES were recorded with torch 2.13.0+cpu and mujoco 4.1.0 on the project's 2-core
 machines with one torch thread (as the tests run), once per torch CPU capability (AVX512, AVX2);
@@ -36,36 +36,31 @@ HIERARCHICAL = ["--iterations", "20", "--eval-every", "10", "--batch-size", "16"
 
 FIGURES_VERSIONS = {"torch": "2.13.0+cpu", "mujoco": "4.1.0"}
 # per torch CPU capability (its kernels round differently, and the tiny dataset is collected
-# by rollouts), recorded with the code before the split of common.py and before worlds.py
+# by rollouts), recorded with the code before the split of common.py and before worlds.py: each
+# network's weight sums, the iterations of the learning curve, and the final evaluation on all
+# 12 layouts of each setting
 FIGURES = {
     "AVX512": {
         "bc": {
             "weights": {"net": [-17.414230698047504, 2642.809116501784]},
-            "curve": [
-                {"iteration": 15, "setting_1": 0.0, "setting_2": 0.0, "setting_3": 0.0},
-                {"iteration": 30, "setting_1": 0.0, "setting_2": 0.0, "setting_3": 0.0},
-            ],
+            "iterations": [15, 30],
+            "final": {"setting_1": 0.0, "setting_2": 0.0, "setting_3": 0.0},
         },
         "hhim": {
             "weights": {
                 "hl": [-8.590881472016918, 676.4824932654592],
                 "ll": [6.689267511430444, 2650.085656823654],
             },
-            "curve": [
-                {"iteration": 10, "setting_1": 0.0, "setting_2": 0.0, "setting_3": 0.08333333333333333},
-                {"iteration": 20, "setting_1": 0.0, "setting_2": 0.0, "setting_3": 0.16666666666666666},
-            ],
+            "iterations": [10, 20],
+            "final": {"setting_1": 0.0, "setting_2": 0.0, "setting_3": 0.16666666666666666},
         },
         "horible_stage1": {
             "weights": {
                 "hl": [-5.518107498688096, 678.3754037791609],
                 "ll": [56.14067049328423, 2659.115237998313],
             },
-            "curve": [
-                {"iteration": 10, "setting_1": 0.0, "setting_2": 0.16666666666666666,
-                 "setting_3": 0.08333333333333333},
-                {"iteration": 20, "setting_1": 0.08333333333333333, "setting_2": 0.0, "setting_3": 0.0},
-            ],
+            "iterations": [10, 20],
+            "final": {"setting_1": 0.08333333333333333, "setting_2": 0.0, "setting_3": 0.0},
         },
         "horible_stage2": {
             "weights": {
@@ -73,52 +68,50 @@ FIGURES = {
                 "ll": [56.14067049328423, 2659.115237998313],
                 "imitation": [-5.518107498688096, 678.3754037791609],
             },
-            "curve": [
-                {"iteration": 10, "setting_1": 0.0, "setting_2": 0.0, "setting_3": 0.0},
-                {"iteration": 20, "setting_1": 0.08333333333333333, "setting_2": 0.0, "setting_3": 0.0},
-            ],
+            "iterations": [10, 20],
+            "final": {"setting_1": 0.08333333333333333, "setting_2": 0.0, "setting_3": 0.0},
         },
     },
-    "AVX2": {'bc': {'weights': {'net': [-10.496293873761715, 2644.4172337224873]},
-            'curve': [{'iteration': 15,
-                       'setting_1': 0.0,
-                       'setting_2': 0.08333333333333333,
-                       'setting_3': 0.0},
-                      {'iteration': 30,
-                       'setting_1': 0.25,
-                       'setting_2': 0.08333333333333333,
-                       'setting_3': 0.25}]},
-     'hhim': {'weights': {'hl': [-10.396678770743165, 675.9106298215083],
-                          'll': [8.191915955826516, 2650.072783353852]},
-              'curve': [{'iteration': 10,
-                         'setting_1': 0.0,
-                         'setting_2': 0.0,
-                         'setting_3': 0.16666666666666666},
-                        {'iteration': 20,
-                         'setting_1': 0.0,
-                         'setting_2': 0.0,
-                         'setting_3': 0.08333333333333333}]},
-     'horible_stage1': {'weights': {'hl': [-6.6812982958635985, 677.4946178394694],
-                                    'll': [60.095483793985295, 2659.164793255405]},
-                        'curve': [{'iteration': 10,
-                                   'setting_1': 0.08333333333333333,
-                                   'setting_2': 0.0,
-                                   'setting_3': 0.08333333333333333},
-                                  {'iteration': 20,
-                                   'setting_1': 0.08333333333333333,
-                                   'setting_2': 0.0,
-                                   'setting_3': 0.08333333333333333}]},
-     'horible_stage2': {'weights': {'hl': [-0.28494842396321474, 678.7201583685455],
-                                    'll': [60.095483793985295, 2659.164793255405],
-                                    'imitation': [-6.6812982958635985, 677.4946178394694]},
-                        'curve': [{'iteration': 10,
-                                   'setting_1': 0.08333333333333333,
-                                   'setting_2': 0.0,
-                                   'setting_3': 0.08333333333333333},
-                                  {'iteration': 20,
-                                   'setting_1': 0.08333333333333333,
-                                   'setting_2': 0.0,
-                                   'setting_3': 0.08333333333333333}]}},
+    "AVX2": {
+        "bc": {
+            "weights": {"net": [-10.496293873761715, 2644.4172337224873]},
+            "iterations": [15, 30],
+            "final": {"setting_1": 0.25, "setting_2": 0.08333333333333333, "setting_3": 0.25},
+        },
+        "hhim": {
+            "weights": {
+                "hl": [-10.396678770743165, 675.9106298215083],
+                "ll": [8.191915955826516, 2650.072783353852],
+            },
+            "iterations": [10, 20],
+            "final": {"setting_1": 0.0, "setting_2": 0.0, "setting_3": 0.08333333333333333},
+        },
+        "horible_stage1": {
+            "weights": {
+                "hl": [-6.6812982958635985, 677.4946178394694],
+                "ll": [60.095483793985295, 2659.164793255405],
+            },
+            "iterations": [10, 20],
+            "final": {
+                "setting_1": 0.08333333333333333,
+                "setting_2": 0.0,
+                "setting_3": 0.08333333333333333,
+            },
+        },
+        "horible_stage2": {
+            "weights": {
+                "hl": [-0.28494842396321474, 678.7201583685455],
+                "ll": [60.095483793985295, 2659.164793255405],
+                "imitation": [-6.6812982958635985, 677.4946178394694],
+            },
+            "iterations": [10, 20],
+            "final": {
+                "setting_1": 0.08333333333333333,
+                "setting_2": 0.0,
+                "setting_3": 0.08333333333333333,
+            },
+        },
+    },
 }
 
 
@@ -180,8 +173,6 @@ def test_the_figures_are_those_of_the_code_before_the_split(runs, script):
     assert set(got["weights"]) == set(recorded["weights"])
     for key, sums in recorded["weights"].items():
         assert got["weights"][key] == pytest.approx(sums, rel=1e-6), key
-    assert [point["iteration"] for point in got["curve"]] == \
-        [point["iteration"] for point in recorded["curve"]]
-    for setting in ("setting_1", "setting_2", "setting_3"):
-        assert got["final"][setting] == pytest.approx(recorded["curve"][-1][setting],
-                                                      abs=1 / 12 + 1e-9), setting
+    assert [point["iteration"] for point in got["curve"]] == recorded["iterations"]
+    for setting, rate in recorded["final"].items():
+        assert got["final"][setting] == pytest.approx(rate, abs=1 / 12 + 1e-9), setting
