@@ -12,10 +12,10 @@ turns.
 World v3 physics: little linear damping (the agent keeps its momentum), a weak rotation motor (about
 1.2 rad/s of spin at most) and weak braking: reverse thrust is only REVERSE_THRUST = 8 % of forward
 thrust (the thrust action maps piecewise-linearly, a >= 0 -> a, a < 0 -> 0.08 a, so the whole action
-axis is used and 0 still coasts; with stronger braking, the prior-following HL over the
-collector's trained LL succeeds too often: docs/environment.md). An HL that follows the shortest-path prior
-with a fixed tie-break makes L-shaped paths; the agent reaches the corner fast, cannot brake or turn
-in time, overshoots, and the prior sends it back: it can orbit the turn until the time limit.
+axis is used and 0 still coasts; with stronger braking, the prior-following HL over the collector's
+trained LL succeeds too often: docs/environment.md). An HL that follows the shortest-path prior with
+a fixed tie-break makes L-shaped paths; the agent reaches the corner fast, cannot brake or turn in
+time, overshoots, and the prior sends it back: it can orbit the turn until the time limit.
 Shortest-path planning on tiles alone is therefore not enough; an HL that takes the state (velocity,
 heading) into account does much better.
 
