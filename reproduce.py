@@ -262,10 +262,15 @@ def compare(table, a, b, dataset, setting) -> str:
     where = f"{a} - {b} ({dataset}, {setting[-1]})"
     if min(table[a, dataset]["seeds"], table[b, dataset]["seeds"]) < 2:
         return f"{where}: {diff:+.3f}, one seed only: no standard error, no verdict"
+    return f"{where}: {significance(diff, se)}"
+
+
+def significance(diff: float, se: float) -> str:
+    """A difference with its standard error and verdict: 'holds' = more than 2 SE above 0."""
     if se == 0 and diff != 0:  # every seed scored alike: 2 SE would call any difference real
-        return f"{where}: {diff:+.3f} +- 0.000, no spread over seeds: no verdict"
+        return f"{diff:+.3f} +- 0.000, no spread over seeds: no verdict"
     verdict = "holds" if diff > 2 * se else "reversed" if diff < -2 * se else "not significant"
-    return f"{where}: {diff:+.3f} +- {se:.3f}: {verdict}"
+    return f"{diff:+.3f} +- {se:.3f}: {verdict}"
 
 
 def verdicts(table, rows=tuple(ROWS)) -> list[str]:
@@ -361,6 +366,41 @@ def protocol_section(table, paper, protocol: str, rows: tuple = tuple(ROWS)) -> 
     return text
 
 
+def refinement_section(runs_dir: str, protocol: str = PROTOCOLS[0]) -> list[str]:
+    """Stage 2 against the stage 1 w init run whose final checkpoint it refines (Alg. 2, l.
+    12-20), paired by seed: HORIBLe-VRN's last and best policies minus that run's last policy,
+    that run's best minus its last (what choosing the best of its evaluations adds), and the two
+    best policies (H.3's comparison, paired); mean +- standard error of the per-seed differences."""
+    refined, start = ROWS["HORIBLe-VRN"][0], ROWS["HORIBLe-VRN"][3]
+    differences = (  # (label, (run, policy) minus (run, policy)); run 0 refines run 1
+        ("HORIBLe-VRN last - stage 1 w init last (its start)", (0, "last"), (1, "last")),
+        ("HORIBLe-VRN best - stage 1 w init last", (0, "best"), (1, "last")),
+        ("stage 1 w init best - stage 1 w init last", (1, "best"), (1, "last")),
+        ("HORIBLe-VRN best - stage 1 w init best", (0, "best"), (1, "best")))
+    lines = []
+    for dataset in DATASETS:
+        pairs = []
+        for folder in sorted(os.listdir(runs_dir)) if os.path.isdir(runs_dir) else []:
+            paths = [os.path.join(runs_dir, name, "results.json")
+                     for name in (folder, start + folder[len(refined):])]
+            if folder.startswith(f"{refined}-{dataset}-s") and all(map(os.path.exists, paths)):
+                pairs.append([json.load(open(path))[protocol] for path in paths])
+        if len(pairs) < 2:
+            continue
+        for label, (a, a_kind), (b, b_kind) in differences:
+            cells = [significance(*mean_se([pair[a][a_kind][s] - pair[b][b_kind][s]
+                                            for pair in pairs])) for s in SETTINGS]
+            lines.append(f"| {dataset} | {label} | {len(pairs)} | {' | '.join(cells)} |\n")
+    if not lines:
+        return []
+    return [f"\n### Stage 2 against the policy it refines ({protocol}, paired by seed)\n\n"
+            "Each HORIBLe-VRN run refines the final checkpoint (the last policy) of the stage 1 "
+            "w init run of its seed: differences per seed, mean +- standard error over seeds "
+            "('holds' = more than 2 standard errors above 0).\n\n"
+            "| dataset | difference | seeds | setting 1 | setting 2 | setting 3 |\n"
+            "|---|---|---|---|---|---|\n", *lines]
+
+
 def option_recovery_section(table, rows: tuple = tuple(ROWS)) -> list[str]:
     """Stage 1's option recovery per row and dataset, over the seeds whose runs measured it:
     the agreement of the final posterior's argmax (Eq. 4) with the collector's HL actions, as
@@ -420,6 +460,7 @@ def write_report(args: Args, seconds: float) -> str:
             f"its argmax and TD3+BC's actor is deterministic under both.\n"]
     for protocol in PROTOCOLS:
         text += protocol_section(tables[protocol], paper, protocol, table_rows(args.world))
+        text += refinement_section(runs, protocol)
     text += option_recovery_section(table, table_rows(args.world))
     others = ", ".join(f"`table1_{p}.png`, `curves_{p}.png` ({p})" for p in PROTOCOLS[1:])
     text.append(f"\nPlots: `table1.png` and `curves.png` ({PROTOCOLS[0]}: best policies, success "

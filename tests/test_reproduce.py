@@ -165,6 +165,31 @@ def test_option_recovery_is_averaged_over_the_runs_that_measured_it(tmp_path):
     assert reproduce.option_recovery_section(reproduce.aggregate(str(tmp_path / "none"))) == []
 
 
+def test_stage_2_is_paired_with_the_stage_1_run_it_refines(tmp_path):
+    runs = tmp_path / "runs"
+    # per seed: stage 1 w init best, last; HORIBLe-VRN best, last (setting 1; 2 and 3 alike)
+    for seed, (s1_best, s1_last, best, last) in enumerate([(0.8, 0.6, 0.8, 0.7),
+                                                            (0.9, 0.7, 0.9, 0.9)]):
+        _fake_run(runs, "stage1_init", "mediocre", seed, [s1_best] * 3, [s1_last] * 3)
+        _fake_run(runs, "horible_vrn", "mediocre", seed, [best] * 3, [last] * 3)
+    _fake_run(runs, "horible_vrn", "mediocre", 2, [1.0] * 3, [1.0] * 3)  # no stage 1 run
+    _fake_run(runs, "horible_vrn", "optimal", 0, [1.0] * 3, [1.0] * 3)  # one seed: no section
+    _fake_run(runs, "stage1_init", "optimal", 0, [1.0] * 3, [1.0] * 3)
+    section = "".join(reproduce.refinement_section(str(runs)))
+    assert ("| mediocre | HORIBLe-VRN last - stage 1 w init last (its start) | 2 | "
+            "+0.150 +- 0.050: holds |") in section
+    assert ("| mediocre | HORIBLe-VRN best - stage 1 w init last | 2 | +0.200 +- 0.000, "
+            "no spread over seeds: no verdict |") in section
+    assert ("| mediocre | HORIBLe-VRN best - stage 1 w init best | 2 | +0.000 +- 0.000: "
+            "not significant |") in section
+    assert "| optimal |" not in section
+    mean = "".join(reproduce.refinement_section(str(runs), "mean"))
+    assert "(mean, paired by seed)" in mean and "| 2 | +0.075 +- 0.025: holds |" in mean
+    report = reproduce.write_report(reproduce.Args(results=str(tmp_path), table_only=True), 1.0)
+    assert section in report and mean in report
+    assert reproduce.refinement_section(str(tmp_path / "none")) == []
+
+
 def test_dask_local_cluster_runs_the_same_jobs(tmp_path):
     distributed = pytest.importorskip("distributed")
     log = tmp_path / "order.txt"
