@@ -228,21 +228,24 @@ def mean_se(values) -> tuple[float, float]:
 
 
 def aggregate(runs_dir: str, protocol: str = PROTOCOLS[0]) -> dict:
-    """{(row, dataset): {"best"|"last": {setting: (mean, se)}, "seeds": n, "curves": [...]}}
+    """{(row, dataset): {"best"|"last": {setting: (mean, se)}, "seeds": n, "by_seed": {seed:
+    that run's figures}, "curves": [...]}}
     under evaluation `protocol`; a curve is [{"iteration": i, setting: success}, ...]."""
     table = {}
     for row, (name, *_rest) in ROWS.items():
         for dataset in DATASETS:
-            results = []
+            results, seeds = [], []
             for folder in sorted(os.listdir(runs_dir)) if os.path.isdir(runs_dir) else []:
                 path = os.path.join(runs_dir, folder, "results.json")
                 if folder.startswith(f"{name}-{dataset}-s") and os.path.exists(path):
                     results.append(json.load(open(path)))
+                    seeds.append(folder[len(f"{name}-{dataset}-s"):])
             if results:
                 table[row, dataset] = {
                     kind: {s: mean_se([r[protocol][kind][s] for r in results]) for s in SETTINGS}
                     for kind in ("best", "last")} | {
                     "seeds": len(results),
+                    "by_seed": {seed: r[protocol] for seed, r in zip(seeds, results)},
                     "curves": [[{"iteration": p["iteration"], **p[protocol]} for p in r["curve"]]
                                for r in results],
                     "wall_time_s": sum(r["wall_time_s"] for r in results),
@@ -366,12 +369,11 @@ def protocol_section(table, paper, protocol: str, rows: tuple = tuple(ROWS)) -> 
     return text
 
 
-def refinement_section(runs_dir: str, protocol: str = PROTOCOLS[0]) -> list[str]:
+def refinement_section(table, protocol: str = PROTOCOLS[0]) -> list[str]:
     """Stage 2 against the stage 1 w init run whose final checkpoint it refines (Alg. 2, l.
     12-20), paired by seed: HORIBLe-VRN's last and best policies minus that run's last policy,
     that run's best minus its last (what choosing the best of its evaluations adds), and the two
     best policies (H.3's comparison, paired); mean +- standard error of the per-seed differences."""
-    refined, start = ROWS["HORIBLe-VRN"][0], ROWS["HORIBLe-VRN"][3]
     differences = (  # (label, (run, policy) minus (run, policy)); run 0 refines run 1
         ("HORIBLe-VRN last - stage 1 w init last (its start)", (0, "last"), (1, "last")),
         ("HORIBLe-VRN best - stage 1 w init last", (0, "best"), (1, "last")),
@@ -379,12 +381,9 @@ def refinement_section(runs_dir: str, protocol: str = PROTOCOLS[0]) -> list[str]
         ("HORIBLe-VRN best - stage 1 w init best", (0, "best"), (1, "best")))
     lines = []
     for dataset in DATASETS:
-        pairs = []
-        for folder in sorted(os.listdir(runs_dir)) if os.path.isdir(runs_dir) else []:
-            paths = [os.path.join(runs_dir, name, "results.json")
-                     for name in (folder, start + folder[len(refined):])]
-            if folder.startswith(f"{refined}-{dataset}-s") and all(map(os.path.exists, paths)):
-                pairs.append([json.load(open(path))[protocol] for path in paths])
+        refined, start = (table.get((row, dataset), {}).get("by_seed", {})
+                          for row in ("HORIBLe-VRN", "Stage 1, w init"))
+        pairs = [(refined[seed], start[seed]) for seed in sorted(refined) if seed in start]
         if len(pairs) < 2:
             continue
         for label, (a, a_kind), (b, b_kind) in differences:
@@ -460,7 +459,7 @@ def write_report(args: Args, seconds: float) -> str:
             f"its argmax and TD3+BC's actor is deterministic under both.\n"]
     for protocol in PROTOCOLS:
         text += protocol_section(tables[protocol], paper, protocol, table_rows(args.world))
-        text += refinement_section(runs, protocol)
+        text += refinement_section(tables[protocol], protocol)
     text += option_recovery_section(table, table_rows(args.world))
     others = ", ".join(f"`table1_{p}.png`, `curves_{p}.png` ({p})" for p in PROTOCOLS[1:])
     text.append(f"\nPlots: `table1.png` and `curves.png` ({PROTOCOLS[0]}: best policies, success "

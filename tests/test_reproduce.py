@@ -175,7 +175,7 @@ def test_stage_2_is_paired_with_the_stage_1_run_it_refines(tmp_path):
     _fake_run(runs, "horible_vrn", "mediocre", 2, [1.0] * 3, [1.0] * 3)  # no stage 1 run
     _fake_run(runs, "horible_vrn", "optimal", 0, [1.0] * 3, [1.0] * 3)  # one seed: no section
     _fake_run(runs, "stage1_init", "optimal", 0, [1.0] * 3, [1.0] * 3)
-    section = "".join(reproduce.refinement_section(str(runs)))
+    section = "".join(reproduce.refinement_section(reproduce.aggregate(str(runs))))
     assert ("| mediocre | HORIBLe-VRN last - stage 1 w init last (its start) | 2 | "
             "+0.150 +- 0.050: holds |") in section
     assert ("| mediocre | HORIBLe-VRN best - stage 1 w init last | 2 | +0.200 +- 0.000, "
@@ -183,11 +183,11 @@ def test_stage_2_is_paired_with_the_stage_1_run_it_refines(tmp_path):
     assert ("| mediocre | HORIBLe-VRN best - stage 1 w init best | 2 | +0.000 +- 0.000: "
             "not significant |") in section
     assert "| optimal |" not in section
-    mean = "".join(reproduce.refinement_section(str(runs), "mean"))
+    mean = "".join(reproduce.refinement_section(reproduce.aggregate(str(runs), "mean"), "mean"))
     assert "(mean, paired by seed)" in mean and "| 2 | +0.075 +- 0.025: holds |" in mean
     report = reproduce.write_report(reproduce.Args(results=str(tmp_path), table_only=True), 1.0)
     assert section in report and mean in report
-    assert reproduce.refinement_section(str(tmp_path / "none")) == []
+    assert reproduce.refinement_section(reproduce.aggregate(str(tmp_path / "none"))) == []
 
 
 def test_dask_local_cluster_runs_the_same_jobs(tmp_path):
