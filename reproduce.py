@@ -234,18 +234,18 @@ def aggregate(runs_dir: str, protocol: str = PROTOCOLS[0]) -> dict:
     table = {}
     for row, (name, *_rest) in ROWS.items():
         for dataset in DATASETS:
-            results, seeds = [], []
+            prefix, by_seed = f"{name}-{dataset}-s", {}
             for folder in sorted(os.listdir(runs_dir)) if os.path.isdir(runs_dir) else []:
                 path = os.path.join(runs_dir, folder, "results.json")
-                if folder.startswith(f"{name}-{dataset}-s") and os.path.exists(path):
-                    results.append(json.load(open(path)))
-                    seeds.append(folder[len(f"{name}-{dataset}-s"):])
-            if results:
+                if folder.startswith(prefix) and os.path.exists(path):
+                    by_seed[folder[len(prefix):]] = json.load(open(path))
+            if by_seed:
+                results = list(by_seed.values())
                 table[row, dataset] = {
                     kind: {s: mean_se([r[protocol][kind][s] for r in results]) for s in SETTINGS}
                     for kind in ("best", "last")} | {
                     "seeds": len(results),
-                    "by_seed": {seed: r[protocol] for seed, r in zip(seeds, results)},
+                    "by_seed": {seed: r[protocol] for seed, r in by_seed.items()},
                     "curves": [[{"iteration": p["iteration"], **p[protocol]} for p in r["curve"]]
                                for r in results],
                     "wall_time_s": sum(r["wall_time_s"] for r in results),
