@@ -36,6 +36,8 @@ class Args(harness.VRNArgs):
 
 
 def main(args: Args) -> None:
+    if args.vrn_residual and args.arch == "mlp":
+        cli.exit_with_error("--vrn-residual changes the VRN of --arch vrn; --arch mlp has none")
     if args.eval_only:
         return harness.eval_only(args, set(ALGORITHMS.values()))
     run = harness.Run(ALGORITHMS[args.arch], args)

@@ -54,11 +54,42 @@ def check_ranges(args) -> None:
             exit_with_error(f"--{name.replace('_', '-')} {value}: must be {valid}")
 
 
-def parse(args_type, argv: list | None = None):
-    """Parse the command line (`argv`, default sys.argv) into the dataclass `args_type` and
-    refuse out-of-range numbers (its RANGES) with one line and exit status 2."""
+def unset(metavar: str):
+    """tyro's settings for an option whose default None its docstring explains, as in
+    `out: Annotated[str | None, cli.unset("PATH")] = None`: --help shows `metavar` and the
+    docstring's default, not tyro's `{None}|STR ... (default: None)` beside it."""
     import tyro
-    args = tyro.cli(args_type, args=argv)
+    return tyro.conf.arg(metavar=metavar, help_behavior_hint="")
+
+
+def purpose(args_type) -> str | None:
+    """The first paragraph of the docstring of the module that defines `args_type`: what the
+    script does, which --help shows first."""
+    doc = sys.modules[args_type.__module__].__doc__
+    return " ".join(doc.strip().split("\n\n")[0].split()) if doc else None
+
+
+def _join_docstring_lines() -> None:
+    """Make tyro show each paragraph of a field docstring as one paragraph in --help. tyro 1.0
+    joins a docstring's lines before it dedents them, and starts a new line wherever a line does
+    not begin with a letter, so every indented line of a docstring would break the text there."""
+    import inspect
+
+    from tyro import _strings
+
+    def paragraphs(text: str) -> str:
+        blocks = inspect.cleandoc(text).split("\n\n")
+        return "\n\n".join(" ".join(block.split()) for block in blocks)
+    _strings.remove_single_line_breaks = paragraphs
+
+
+def parse(args_type, argv: list | None = None):
+    """Parse the command line (`argv`, default sys.argv) into the dataclass `args_type` (--help
+    opens with the script's purpose) and refuse out-of-range numbers (its RANGES) with one line
+    and exit status 2."""
+    import tyro
+    _join_docstring_lines()
+    args = tyro.cli(args_type, args=argv, description=purpose(args_type))
     check_ranges(args)
     return args
 

@@ -15,11 +15,19 @@ scripted, in the manner of the D4RL generation: the HL follows the prior (medioc
 direction 42 % of the time), the LL is a waypoint PD controller towards the sub-goal cell's centre
 (the goal point in the goal cell) with Gaussian action noise, and episodes end at success.
 
+Two axes of sub-optimality can be added to any collector (`suboptimal`), each seeded from
+--seed: `--hl-epsilon EPS`, at each HL decision with probability EPS a uniformly random option
+among those that do not point into a wall replaces the collector's own (`expert_options` records
+the option executed); `--ll-noise SIGMA`, Gaussian noise of std SIGMA added to the LL's actions,
+clipped to [-1, 1] (the HL untouched). The dataset's meta records both.
+
     python collect_data.py --quality optimal           # -> optimal.npz
     python collect_data.py --quality mediocre          # -> mediocre.npz
     python collect_data.py --world pointmaze-large --out pm-large-optimal.npz
     python collect_data.py --collector runs/collector-s0/checkpoint_0400000.pt --out x.npz
     python collect_data.py --quality optimal --minari horible/optimal-v0   # also into Minari
+    python collect_data.py --quality optimal --hl-epsilon 0.3 --out optimal-hl0.3.npz
+    python collect_data.py --quality optimal --ll-noise 0.2 --out optimal-ll0.2.npz
 """
 
 from __future__ import annotations
@@ -27,7 +35,7 @@ from __future__ import annotations
 import os
 import time
 from dataclasses import dataclass
-from typing import ClassVar, Literal
+from typing import Annotated, ClassVar, Literal
 
 import numpy as np
 from tqdm import tqdm
@@ -39,9 +47,11 @@ import dataset_io
 import env_pointmaze
 import evaluation
 import harness
+import networks
 import worlds
 
 MEDIOCRE_RANDOM_HL = 0.42  # probability that the mediocre expert's HL picks a random direction
+HL_EPSILON_STREAM, LL_NOISE_STREAM = 2, 3  # their generators: default_rng([--seed, stream])
 COLLECTORS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "collectors")
 
 
@@ -49,30 +59,38 @@ COLLECTORS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "collector
 class Args:
     RANGES: ClassVar[dict] = {"rollouts_per_pair": cli.AT_LEAST_1,
                               "pairs_per_layout": cli.AT_LEAST_1, "seed": cli.NON_NEGATIVE,
-                              "batch": cli.AT_LEAST_1, "eval_episodes": cli.NON_NEGATIVE}
+                              "batch": cli.AT_LEAST_1, "eval_episodes": cli.NON_NEGATIVE,
+                              "hl_epsilon": cli.UNIT, "ll_noise": cli.NON_NEGATIVE}
     world: worlds.WorldName = worlds.DEFAULT_WORLD
     """the world to collect in: pointmazenav (PointMazeNav-v0) or a Gymnasium-Robotics PointMaze
     maze, where the collector is the scripted waypoint controller"""
     quality: Literal["optimal", "mediocre"] = "optimal"
     """which committed collector (collectors/QUALITY.pt) collects; with --collector scripted:
     the scripted expert's HL follows the prior (optimal) or is random 42 % of the time (mediocre)"""
-    collector: str | None = None
+    collector: Annotated[str | None, cli.unset("PATH")] = None
     """'scripted', or a train_collector.py checkpoint (default: collectors/QUALITY.pt)"""
-    out: str | None = None
+    out: Annotated[str | None, cli.unset("PATH")] = None
     """where to write the dataset (default: QUALITY.npz)"""
-    rollouts_per_pair: int | None = None
+    rollouts_per_pair: Annotated[int | None, cli.unset("INT")] = None
     """rollouts of each setting-1 start/goal pair (default: 20 in PointMazeNav-v0, 25 pairs on
     each of 12 layouts; 6 in a PointMaze world, whose maze has about 1000 pairs)"""
-    pairs_per_layout: int | None = None
+    pairs_per_layout: Annotated[int | None, cli.unset("INT")] = None
     """collect on the first this many of each data layout's setting-1 pairs (default: all)"""
     seed: int = 0
-    """seed of the start states and of the mediocre expert's HL noise"""
+    """seed of the start states, of the mediocre expert's HL noise, and of --hl-epsilon's and
+    --ll-noise's draws"""
     batch: int = 500
     """episodes stepped together in lockstep"""
+    hl_epsilon: float = 0.0
+    """in [0, 1]: at each HL decision, with this probability a uniformly random option among
+    those that do not point into a wall replaces the collector's (expert_options records the
+    option executed)"""
+    ll_noise: float = 0.0
+    """>= 0: std of Gaussian noise added to the LL's actions, clipped to [-1, 1] (HL untouched)"""
     eval_episodes: int = 10
-    """after collecting, evaluate the expert on this many episodes per layout in each setting
-    (0: skip)"""
-    minari: str | None = None
+    """after collecting, evaluate the collector (with its --hl-epsilon and --ll-noise) on this
+    many episodes per layout in each setting (0: skip)"""
+    minari: Annotated[str | None, cli.unset("ID")] = None
     """also write the dataset into the local Minari store ($MINARI_DATASETS_PATH) as this dataset
     id, e.g. horible/optimal-v0 (pip install -e ".[minari]"; docs/datasets.md)"""
 
@@ -158,9 +176,43 @@ def collector_path(args: Args) -> str:
     return path
 
 
+def suboptimal(policy: evaluation.HierarchicalPolicy, hl_epsilon: float, ll_noise: float,
+               seed: int) -> evaluation.HierarchicalPolicy:
+    """`policy` with the two axes of sub-optimality (both 0: `policy` itself). HL: at each decision,
+    with probability `hl_epsilon` a uniformly random option among those whose neighbour tile is
+    not a wall (networks.walls_of z^I, the cells a masking VRN gives WALL_SCORE) replaces the
+    policy's; the HierarchicalPolicy records the option executed. LL: Gaussian noise of std
+    `ll_noise` on its actions, clipped to [-1, 1]. Each draws from its own generator seeded by
+    `seed`, so the HL draws do not depend on `ll_noise`, nor the LL draws on `hl_epsilon`."""
+    if hl_epsilon == 0 and ll_noise == 0:
+        return policy
+    hl_rng, ll_rng = (np.random.default_rng([seed, stream])
+                      for stream in (HL_EPSILON_STREAM, LL_NOISE_STREAM))
+
+    def choose_options(z_input: np.ndarray) -> np.ndarray:
+        options = np.array(policy.choose_options(z_input), dtype=np.int64)
+        rows = np.flatnonzero(hl_rng.random(len(options)) < hl_epsilon)
+        free = ~networks.readout(networks.walls_of(z_input[rows]))  # (rows, 4) non-wall options
+        keys = np.where(free, hl_rng.random(free.shape), -1.0)  # uniform among the free ones
+        some = free.any(axis=1)
+        options[rows[some]] = keys.argmax(axis=1)[some]
+        return options
+
+    def low_level(features: np.ndarray, noise: np.ndarray | None) -> np.ndarray:
+        actions = np.asarray(policy.low_level(features, noise), dtype=np.float32)
+        noisy = actions + ll_noise * ll_rng.standard_normal(actions.shape)
+        return np.clip(noisy, -1.0, 1.0).astype(np.float32)
+
+    return evaluation.HierarchicalPolicy(
+        choose_options if hl_epsilon > 0 else policy.choose_options,
+        low_level if ll_noise > 0 else policy.low_level, policy.horizon, policy.mlp_input)
+
+
 def collecting_policy(path: str, quality: str, seed: int,
-                      world: worlds.World = worlds.POINTMAZENAV) -> evaluation.HierarchicalPolicy:
-    return expert(quality, seed, world) if path == "scripted" else checkpoints.load_policy(path)
+                      world: worlds.World = worlds.POINTMAZENAV, hl_epsilon: float = 0.0,
+                      ll_noise: float = 0.0) -> evaluation.HierarchicalPolicy:
+    policy = expert(quality, seed, world) if path == "scripted" else checkpoints.load_policy(path)
+    return suboptimal(policy, hl_epsilon, ll_noise, seed)
 
 
 def diagnostics(data: dict, world: worlds.World = worlds.POINTMAZENAV) -> dict:
@@ -187,7 +239,8 @@ def collect(args: Args) -> dict:
     episodes = [pair for pairs in worlds.pairs_by_layout(world.pairs(1)).values()
                 for pair in pairs[:args.pairs_per_layout] for _ in range(rollouts)]
     path = collector_path(args)
-    policy = collecting_policy(path, args.quality, args.seed, world)
+    policy = collecting_policy(path, args.quality, args.seed, world, args.hl_epsilon,
+                               args.ll_noise)
     parts: dict = {}  # per recorded key (rollout's transitions) the per-episode arrays
     successes, layout_ids, goals = [], [], []
     with tqdm(total=len(episodes), desc=f"collect {args.quality}", unit="ep") as bar:
@@ -219,7 +272,8 @@ def collect(args: Args) -> dict:
         "layouts": world.layouts()[layout_ids],
         "layout_ids": layout_ids,
         "expert_options": np.concatenate(parts["options"]).astype(np.int64),
-        "meta": {"quality": args.quality, "seed": args.seed,
+        "meta": {"quality": args.quality, "seed": args.seed, "hl_epsilon": args.hl_epsilon,
+                 "ll_noise": args.ll_noise,
                  "dt": world.physics()["TIMESTEP"] * world.physics()["FRAME_SKIP"],
                  "collector": path if path == "scripted" else os.path.relpath(path),
                  "collector_sha256": None if path == "scripted" else checkpoints.sha256(path)},
@@ -243,7 +297,8 @@ def main(args: Args) -> None:
     data["meta"] = dataset_io.dataset_meta(world, **meta)
     dataset_io.save_dataset(out, data)
     print(f"wrote {out}: {len(data['layout_ids'])} episodes, {len(data['actions'])} transitions, "
-          f"success rate {meta['success_rate']:.3f}, {time.time() - t0:.1f} s")
+          f"success rate {meta['success_rate']:.3f}, {time.time() - t0:.1f} s (--hl-epsilon "
+          f"{meta['hl_epsilon']}, --ll-noise {meta['ll_noise']})")
     print(f"collector {meta['collector']} (sha256 {meta['collector_sha256']}): heuristic labels "
           f"agree with its HL actions on {meta['label_agreement']:.3f} of "
           f"{meta['hl_decisions']} HL decisions; {meta['differs_from_prior']:.3f} of them are not "
@@ -252,7 +307,8 @@ def main(args: Args) -> None:
     if args.minari is not None:
         dataset_io.export_minari(args.minari, dataset_io.load_dataset(out, world), out)
     if args.eval_episodes > 0:
-        policy = collecting_policy(meta["collector"], args.quality, args.seed + 1, world)
+        policy = collecting_policy(meta["collector"], args.quality, args.seed + 1, world,
+                                   args.hl_epsilon, args.ll_noise)
         results = evaluation.evaluate_settings(policy, args.eval_episodes, seed=12345,
                                                world=world)
         print("collector success rates: " + ", ".join(

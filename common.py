@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -43,8 +42,6 @@ from env_pointmaze import (  # noqa: F401  the world, re-exported: common.X keep
     tiles_of,
 )
 
-if TYPE_CHECKING:  # annotations only: networks imports common
-    from networks import VRN, GaussianMLP
 
 H = 10  # sub-goal horizon H
 NUM_OPTIONS = 4  # |O|: North, East, South, West
@@ -246,6 +243,17 @@ def dataset_maps(data: dict) -> EpisodeMaps:
     return EpisodeMaps.build(data["layouts"], episode_goals(data))
 
 
+def flat_transitions(data: dict, form: str) -> dict:
+    """A dataset's transitions for flat offline RL (TD3+BC, IQL): the MLP input of `form` at s
+    and s', the actions, the sparse -1 / 0 rewards and 1 - terminal (only reaching the goal ends
+    the bootstrap; a time-limit end does not)."""
+    targets, maps = flat_targets(data), dataset_maps(data)
+    features, next_features = (mlp_input(form, data[key], targets, maps, data["episode_ids"])
+                               for key in ("observations", "next_observations"))
+    return {"features": features, "next_features": next_features, "actions": data["actions"],
+            "rewards": data["rewards"], "not_dones": 1.0 - data["terminals"].astype(np.float32)}
+
+
 # ----------------------------------------------------------------------------------------------
 # The physics a checkpoint or dataset records (env_pointmaze.physics)
 # ----------------------------------------------------------------------------------------------
@@ -420,8 +428,10 @@ def option_posterior(log_omega: torch.Tensor, log_likelihood: torch.Tensor) -> t
     return torch.softmax(log_omega + log_likelihood, dim=-1)
 
 
-def segment_log_likelihoods(hl: VRN, ll: GaussianMLP, data: HLData, index: np.ndarray):
-    """The terms of Eq. (4), (8), (9) for segments `index`, on the networks' device:
+def segment_log_likelihoods(hl: torch.nn.Module, ll: torch.nn.Module, data: HLData,
+                            index: np.ndarray):
+    """The terms of Eq. (4), (8), (9) for segments `index` under the HL `hl` (a networks.VRN) and
+    the LL `ll` (a networks.GaussianMLP), on the networks' device:
     log omega(o | z^I_{h_i}) (B, O) and sum_t log pi(a_t | s_t, o) over each segment (B, O)."""
     device = next(hl.parameters()).device
     features, actions, rows = data.ll_inputs(index, form=ll.mlp_input)
@@ -434,7 +444,7 @@ def segment_log_likelihoods(hl: VRN, ll: GaussianMLP, data: HLData, index: np.nd
     return log_omega, log_likelihood
 
 
-def segment_posteriors(hl: VRN, ll: GaussianMLP, data: HLData, index: np.ndarray,
+def segment_posteriors(hl: torch.nn.Module, ll: torch.nn.Module, data: HLData, index: np.ndarray,
                        batch_size: int = 2048, desc: str | None = None) -> np.ndarray:
     """Eq. (4) under fixed parameters for segments `index` -> (len(index), O), in batches without
     gradients; `desc` shows a progress bar."""

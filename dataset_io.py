@@ -81,6 +81,11 @@ def load_dataset(path: str, world: World = POINTMAZENAV) -> dict:
     def fail(problem: str):
         raise ValueError(f"{path}: {problem}")
 
+    if not path.startswith(MINARI_PREFIX) and not os.path.exists(path):
+        quality = "mediocre" if "mediocre" in os.path.basename(path) else "optimal"
+        world_option = "" if world.name == POINTMAZENAV.name else f" --world {world.name}"
+        fail(f"no such file; python collect_data.py{world_option} --quality {quality} "
+             f"--out {path} makes one")
     try:
         data = (read_minari(path[len(MINARI_PREFIX):]) if path.startswith(MINARI_PREFIX)
                 else _read_npz(path))

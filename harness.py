@@ -14,14 +14,14 @@ import json
 import os
 import time
 from dataclasses import dataclass
-from typing import ClassVar, Literal
+from typing import Annotated, ClassVar, Literal
 
 import numpy as np
 import torch
 
 from checkpoints import load_checkpoint_or_exit, policy_from_entry, save_checkpoint
 from cli import (AT_LEAST_1, NON_NEGATIVE, POSITIVE, UNIT, UNIT_OPEN_LOW, Range, check_writable,
-                 exit_with_error)
+                 exit_with_error, unset)
 from common import NUM_DATA_LAYOUTS
 from dataset_io import MINARI_PREFIX, load_dataset_or_exit
 from evaluation import PROTOCOLS, Policy, eval_seed, evaluate_settings
@@ -57,13 +57,13 @@ class TrainArgs:
     eval_layouts: int = NUM_DATA_LAYOUTS
     """evaluate on the first this many of each setting's 12 layouts (Sect. 5.4 has all 12; fewer:
     a quicker, coarser check; PointMaze worlds: this many times --eval-episodes pairs)"""
-    out: str | None = None
+    out: Annotated[str | None, unset("PATH")] = None
     """run folder for checkpoint.pt and results.json (default: runs/ALGORITHM-DATASET-sSEED)"""
     overwrite: bool = False
     """replace the finished run (checkpoint.pt, results.json) that --out may hold"""
     eval_only: bool = False
     """only evaluate --checkpoint in the three settings and print the success rates"""
-    checkpoint: str | None = None
+    checkpoint: Annotated[str | None, unset("PATH")] = None
     """the checkpoint that --eval-only evaluates"""
     mlp_input: Literal["relative", "paper"] = "relative"
     """the MLP input (common.mlp_input): relative (the offset within the tile, the target minus
@@ -78,8 +78,8 @@ class VRNArgs(TrainArgs):
     """The arguments of a script whose policy has a VRN."""
 
     vrn_residual: bool = False
-    """the residual VRN (the prior crop plus a learned correction), an ablation; default: the
-    refined-value VRN of Sect. 3.3 (networks.VRN)"""
+    """the residual VRN (the prior crop plus a learned correction), an ablation (bc.py: with
+    --arch vrn only); default: the refined-value VRN of Sect. 3.3 (networks.VRN)"""
 
 
 @dataclass
@@ -89,14 +89,14 @@ class BCQArgs(VRNArgs):
     RANGES: ClassVar[dict] = {**TrainArgs.RANGES, "learning_rate": POSITIVE, "gamma": UNIT,
                               "tau": UNIT_OPEN_LOW, "threshold": UNIT, "kappa": POSITIVE}
 
-    stage1: str | None = None
+    stage1: Annotated[str | None, unset("PATH")] = None
     """a horible_stage1.py checkpoint (stage1/stage1_init): its LL pi; stage 2 also uses its HL
     (hbcq.py without --init-from-stage1 also takes an hhim.py checkpoint's LL, an ablation)"""
     batch_size: int = 64
     """HL segments per gradient step"""
     learning_rate: float = 3e-4
     """Adam learning rate alpha_BCQ"""
-    gamma: float | None = None
+    gamma: Annotated[float | None, unset("FLOAT")] = None
     """discount gamma of r^Z and gamma^Z (Eq. 5), per env step (default: the world's, 0.99 in
     PointMazeNav-v0)"""
     tau: float = 0.005

@@ -7,7 +7,7 @@ of its label (Eq. 16). Its checkpoint initialises stage 1 (Alg. 2, stage 0.5; `-
 horible_stage1.py), for which the paper runs 2500 iterations instead of the default 10000.
 
     python hhim.py --dataset optimal.npz
-    python hhim.py --dataset optimal.npz --iterations 2500 --out runs/hhim-init-optimal-s0
+    python hhim.py --dataset optimal.npz --iterations 2500 --out runs/hhim_init-optimal-s0
     python hhim.py --dataset optimal.npz --labels collector   # ablation: the collector's HL actions
 """
 

@@ -9,14 +9,14 @@ random initialisation ("Stage 1"). As a diagnostic only, each evaluation reports
 posterior's argmax is the expert's HL action (`expert_options`, never trained on), also up to
 the best permutation of the options.
 
-    python hhim.py --dataset optimal.npz --iterations 2500 --out runs/hhim-init-optimal-s0
-    python horible_stage1.py --dataset optimal.npz --init runs/hhim-init-optimal-s0/checkpoint.pt
+    python hhim.py --dataset optimal.npz --iterations 2500 --out runs/hhim_init-optimal-s0
+    python horible_stage1.py --dataset optimal.npz --init runs/hhim_init-optimal-s0/checkpoint.pt
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Annotated, ClassVar
 
 import numpy as np
 import torch
@@ -37,7 +37,7 @@ class Args(harness.VRNArgs):
     RANGES: ClassVar[dict] = {**harness.VRNArgs.RANGES, "learning_rate_hl": cli.POSITIVE,
                               "learning_rate_ll": cli.POSITIVE, "k_hl": cli.AT_LEAST_1,
                               "k_ll": cli.AT_LEAST_1, "accuracy_segments": cli.AT_LEAST_1}
-    init: str | None = None
+    init: Annotated[str | None, cli.unset("PATH")] = None
     """an hhim.py checkpoint whose HL and LL weights initialise Theta (default: random init)"""
     batch_size: int = 256
     """HL segments per iteration (each with up to H LL steps)"""

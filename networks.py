@@ -253,6 +253,21 @@ class DeterministicMLP(Network):
         return self(features)
 
 
+class TwinQ(nn.Module):
+    """The twin critic of TD3+BC and IQL: Q_1, Q_2 over (MLP input normalised by the dataset's
+    statistics, action)."""
+
+    def __init__(self, feature_mean: torch.Tensor, feature_std: torch.Tensor):
+        super().__init__()
+        self.register_buffer("feature_mean", feature_mean)
+        self.register_buffer("feature_std", feature_std)
+        self.q1, self.q2 = (mlp(len(feature_mean) + 2, 1) for _ in range(2))
+
+    def forward(self, features, actions):
+        x = torch.cat([(features - self.feature_mean) / self.feature_std, actions], dim=1)
+        return self.q1(x)[:, 0], self.q2(x)[:, 0]
+
+
 NETWORKS = {cls.__name__: cls for cls in (GaussianMLP, SquashedGaussianMLP, VRN, BCVRN,
                                           DeterministicMLP)}
 

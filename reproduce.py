@@ -4,8 +4,11 @@ Each (algorithm, dataset, seed) run is an independent job with its own folder un
 RESULTS/runs/; a job is done when its results.json exists, so an interrupted run resumes where it
 stopped, and a failed job is reported without stopping the others (only the jobs that need it are
 skipped; the table is still written, and the command then exits with status 1); a job that is
-not done starts with --overwrite, replacing what a failed attempt left. Finished datasets and
-runs made under other physics (their recorded world) are refused before anything runs.
+not done starts with --overwrite, replacing what a failed attempt left. A finished run whose
+results.json does not parse or lacks its figures (a cut copy, a full disk) is not done: it is moved
+aside to results.json.damaged, named in one line, and its job runs again; --table-only names it and
+leaves it out. Finished datasets and runs made under other physics (their recorded world) are
+refused before anything runs.
 Jobs run in local processes (`--workers`), or on a Dask cluster (`--dask ADDRESS`,
 `pip install -e ".[cluster]"`; the results folder must then be on a filesystem the workers share).
 Every evaluation runs both protocols (evaluation.PROTOCOLS); table1.md holds one Table 1 per
@@ -13,8 +16,9 @@ protocol, the headline ("sampled") first, each with its fidelity figures and ver
 `--world pointmaze-large` (or medium, umaze) makes the same table in a Gymnasium-Robotics PointMaze
 world, on datasets collected there, for the rows of WORLD_ROWS and without the paper's values.
 
+    python reproduce.py                           # lists the presets with their times, runs none
     python reproduce.py --preset quick            # all rows, 1 seed, short runs (10-30 min, 2 cores)
-    python reproduce.py --preset paper            # 10 seeds, the paper's iteration counts
+    python reproduce.py --preset paper            # 10 seeds, 10000 iterations per row (about 20 h)
     python reproduce.py --table-only              # rebuild the tables and plots from finished runs
     python reproduce.py --world pointmaze-large --preset quick --seeds 3   # the PointMaze table
 """
@@ -29,7 +33,7 @@ import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
-from typing import ClassVar, Literal
+from typing import Annotated, ClassVar, Literal
 
 import numpy as np
 
@@ -64,29 +68,37 @@ def table_rows(world: str) -> tuple:
     return tuple(ROWS) if world == worlds.DEFAULT_WORLD else WORLD_ROWS
 
 
-# preset -> (seeds, iterations per kind, --eval-every divisor, --eval-episodes)
+# preset -> (seeds, iterations per kind, --eval-every divisor, --eval-episodes). The paper's
+# footnote 2 gives N_iter = 10000 for BC (VRN), HHIM and stage 1, and none for TD3+BC, stage 2
+# and HBCQ, which run as long here; 2500 is the HHIM initialisation of stage 1 w init.
 PRESETS = {
     "quick": (1, {"flat": 1000, "hierarchical": 750, "init": 250, "refinement": 750}, 1, 5),
     "paper": (10, {"flat": 10000, "hierarchical": 10000, "init": 2500, "refinement": 10000}, 4, 10),
     "smoke": (1, {"flat": 4, "hierarchical": 4, "init": 4, "refinement": 4}, 1, 1),  # for tests
 }
+# what each preset costs on a 2-core CPU, two jobs at a time (docs/benchmarks.md)
+PRESET_TIMES = {"quick": "10-30 min, datasets collected included",
+                "paper": "about 20 h (40.7 h of job time)",
+                "smoke": "minutes, most of them collecting the datasets (a check that everything runs)"}
 
 
 @dataclass
 class Args:
     RANGES: ClassVar[dict] = {"seeds": cli.AT_LEAST_1, "workers": cli.AT_LEAST_1}
-    preset: Literal["quick", "paper", "smoke"] = "paper"
+    preset: Annotated[Literal["quick", "paper", "smoke"] | None, cli.unset("{quick,paper,smoke}")] = None
     """quick: 1 seed, short runs (1000 iterations flat, 750 hierarchical), one evaluation at the end
-    with 5 episodes per layout, in about 10 minutes on 2 cores; paper: 10 seeds, the paper's
-    iteration counts (10000; 2500 for the HHIM initialisation of stage 1); smoke: 4 iterations
-    (a check that everything runs, used by the tests)"""
-    seeds: int | None = None
+    with 5 episodes per layout (10-30 min on 2 cores); paper: 10 seeds, 10000 iterations for every
+    row (the paper's N_iter for BC, BC VRN, HHIM and stage 1; the paper gives none for TD3+BC,
+    stage 2 and HBCQ) and 2500 for the HHIM initialisation of stage 1 w init (about 20 h); smoke:
+    4 iterations (a check that everything runs, used by the tests). Required unless --table-only
+    (which then reads the paper preset's folder): without it, the presets are listed"""
+    seeds: Annotated[int | None, cli.unset("INT")] = None
     """override the preset's number of seeds"""
     world: worlds.WorldName = worlds.DEFAULT_WORLD
     """the world of every dataset and run: pointmazenav (PointMazeNav-v0, Table 1 against the
     paper's), or a Gymnasium-Robotics PointMaze maze (BC, BC VRN, TD3+BC, HHIM, stage 1 w init
     and HORIBLe-VRN; no paper values)"""
-    results: str | None = None
+    results: Annotated[str | None, cli.unset("PATH")] = None
     """results folder: runs/ (one folder per job), table1.md, plots (default: results for the
     paper preset, results/quick for quick, results/smoke for smoke, so presets never mix; under
     results/WORLD in another world)"""
@@ -95,7 +107,7 @@ class Args:
     WORLD-optimal.npz and WORLD-mediocre.npz in another world"""
     workers: int = max(1, len(os.sched_getaffinity(0)))
     """jobs run in parallel on this machine, each with torch limited to one thread"""
-    dask: str | None = None
+    dask: Annotated[str | None, cli.unset("ADDRESS")] = None
     """run the jobs on this Dask scheduler address instead ("local": an in-process cluster)"""
     table_only: bool = False
     """only rebuild the tables and plots from the finished runs"""
@@ -148,6 +160,56 @@ def build_jobs(args: Args) -> list[Job]:
     return jobs
 
 
+RESULTS_KEYS = ("curve", "wall_time_s", *PROTOCOLS)  # what a table reads of a run's results.json
+
+
+def load_results(path: str) -> tuple[dict | None, str | None]:
+    """A run's results.json and None, or None and why it cannot be tabulated: it does not
+    parse (a cut copy, a full disk), or lacks a figure that the table reads."""
+    try:
+        with open(path) as f:
+            results = json.load(f)
+    except (OSError, ValueError) as error:  # JSONDecodeError and UnicodeDecodeError included
+        return None, f"does not parse ({type(error).__name__}: {error})"
+    if not isinstance(results, dict):
+        return None, "is not a JSON object"
+    missing = [key for key in RESULTS_KEYS if key not in results]
+    if missing:
+        return None, f"lacks {', '.join(missing)}"
+    try:
+        float(results["wall_time_s"])
+        points = [results[protocol][kind] for protocol in PROTOCOLS for kind in ("best", "last")]
+        points += [point[protocol] for point in results["curve"] for protocol in PROTOCOLS]
+        if not results["curve"] or any(not isinstance(point["iteration"], int)
+                                       for point in results["curve"]):
+            return None, "has no learning curve"
+        for point in points:
+            for setting in SETTINGS:
+                float(point[setting])
+    except (KeyError, TypeError, ValueError) as error:
+        return None, f"lacks a figure ({type(error).__name__}: {error})"
+    return results, None
+
+
+def set_damaged_aside(jobs: list[Job]) -> None:
+    """Move every finished job's results.json that load_results refuses to results.json.damaged,
+    one line each, so that the job is not done and runs again."""
+    for job in jobs:
+        if job.done_file.endswith("results.json") and os.path.exists(job.done_file):
+            problem = load_results(job.done_file)[1]
+            if problem:
+                os.replace(job.done_file, f"{job.done_file}.damaged")
+                print(f"damaged: {job.done_file} {problem}; moved to results.json.damaged, "
+                      f"{job.name} runs again", flush=True)
+
+
+def run_results(runs_dir: str) -> list[tuple[str, dict | None, str | None]]:
+    """(path, results, problem) of every run folder's results.json in `runs_dir` (load_results)."""
+    paths = [os.path.join(runs_dir, folder, "results.json")
+             for folder in (sorted(os.listdir(runs_dir)) if os.path.isdir(runs_dir) else [])]
+    return [(path, *load_results(path)) for path in paths if os.path.exists(path)]
+
+
 def not_reusable(job: Job, mlp_input: str = "relative",
                  world: worlds.World = worlds.POINTMAZENAV) -> str | None:
     """Why a finished job's file must not be reused (None: it may): the dataset's `meta` names
@@ -155,8 +217,11 @@ def not_reusable(job: Job, mlp_input: str = "relative",
     load_dataset is slow), the run's checkpoint.pt does not load (checkpoints.load_checkpoint:
     another world, other physics, unreadable), or the run was trained with another --mlp-input."""
     if job.done_file.endswith(".npz"):
-        with np.load(job.done_file) as data:
-            meta = json.loads(str(data["meta"])) if "meta" in data else {}
+        try:
+            with np.load(job.done_file) as data:
+                meta = json.loads(str(data["meta"])) if "meta" in data else {}
+        except Exception as error:  # np.load raises many kinds for a damaged file
+            return f"{job.done_file}: not a readable dataset ({type(error).__name__}: {error})"
         recorded = meta.get("world", worlds.DEFAULT_WORLD)
         if recorded != world.name:
             return f"{job.done_file}: a dataset of the world {recorded}, this table is in {world.name}"
@@ -230,7 +295,8 @@ def mean_se(values) -> tuple[float, float]:
 def aggregate(runs_dir: str, protocol: str = PROTOCOLS[0]) -> dict:
     """{(row, dataset): {"best"|"last": {setting: (mean, se)}, "seeds": n, "by_seed": {seed:
     that run's figures}, "curves": [...]}}
-    under evaluation `protocol`; a curve is [{"iteration": i, setting: success}, ...]."""
+    under evaluation `protocol`; a curve is [{"iteration": i, setting: success}, ...]. A run
+    whose results.json load_results refuses is left out (write_report names it)."""
     table = {}
     for row, (name, *_rest) in ROWS.items():
         for dataset in DATASETS:
@@ -238,7 +304,9 @@ def aggregate(runs_dir: str, protocol: str = PROTOCOLS[0]) -> dict:
             for folder in sorted(os.listdir(runs_dir)) if os.path.isdir(runs_dir) else []:
                 path = os.path.join(runs_dir, folder, "results.json")
                 if folder.startswith(prefix) and os.path.exists(path):
-                    by_seed[folder[len(prefix):]] = json.load(open(path))
+                    results = load_results(path)[0]
+                    if results is not None:
+                        by_seed[folder[len(prefix):]] = results
             if by_seed:
                 results = list(by_seed.values())
                 table[row, dataset] = {
@@ -248,7 +316,6 @@ def aggregate(runs_dir: str, protocol: str = PROTOCOLS[0]) -> dict:
                     "by_seed": {seed: r[protocol] for seed, r in by_seed.items()},
                     "curves": [[{"iteration": p["iteration"], **p[protocol]} for p in r["curve"]]
                                for r in results],
-                    "wall_time_s": sum(r["wall_time_s"] for r in results),
                     "option_recovery": [(r["option_accuracy"],
                                          r["option_accuracy_best_permutation"],
                                          r["best_permutation"])
@@ -429,26 +496,33 @@ def option_recovery_section(table, rows: tuple = tuple(ROWS)) -> list[str]:
 
 def write_report(args: Args, seconds: float) -> str:
     runs = os.path.join(args.results, "runs")
+    finished = run_results(runs)
+    for path, _, problem in finished:
+        if problem:
+            print(f"damaged: {path} {problem}; left out of the table", file=sys.stderr)
     tables = {protocol: aggregate(runs, protocol) for protocol in PROTOCOLS}
     table = tables[PROTOCOLS[0]]
     own_world = args.world == worlds.DEFAULT_WORLD
     paper = json.load(open(os.path.join(ROOT, "paper_table1.json")))["rows"] if own_world else None
     seeds = sorted({v["seeds"] for v in table.values()}) or [0]
     world = "" if own_world else f" --world {args.world}"
-    command = (f"python reproduce.py{world} --table-only (tables rebuilt from the finished runs)"
-               if args.table_only else f"python reproduce.py{world} --preset {args.preset}"
+    command = (f"`python reproduce.py{world}" + (f" --preset {args.preset}" if args.preset else "")
                + (f" --seeds {args.seeds}" if args.seeds else "")
-               + (f" --mlp-input {args.mlp_input}" if args.mlp_input != "relative" else ""))
-    run_minutes = sum(v["wall_time_s"] for v in table.values()) / 60
+               + (f" --mlp-input {args.mlp_input}" if args.mlp_input != "relative" else "") + "`"
+               + (" (the tables rebuilt from its finished runs by --table-only)"
+                  if args.table_only else ""))
+    run_minutes = sum(results["wall_time_s"] for _, results, _ in finished if results) / 60
     title = ("Table 1, reproduced" if own_world else
              f"Table 1's rows in {args.world} (no paper values: the paper has no such world; "
              f"settings 1 and 2: two halves of the maze's start/goal cell pairs, setting 3: the "
              f"other PointMaze mazes)")
     paper_cells = "; [the paper's value]" if own_world else ""
-    text = [f"# {title}\n\nCommand: `{command}`; {'/'.join(map(str, seeds))} "
-            f"seed{'s' if seeds != [1] else ''} per row; MLP input: {args.mlp_input}; wall time "
-            f"of this invocation {seconds / 60:.1f} min, sum of the training runs' wall times "
-            f"{run_minutes:.1f} min; machine: {os.cpu_count()} CPU cores, no GPU used. Cells: "
+    invocation = "" if args.table_only else (f"this invocation: {seconds / 60:.1f} min on "
+                                             f"{os.cpu_count()} CPU cores, no GPU used; ")
+    text = [f"# {title}\n\nCommand: {command}; {'/'.join(map(str, seeds))} "
+            f"seed{'s' if seeds != [1] else ''} per row; MLP input: {args.mlp_input}; "
+            f"{invocation}sum of its runs' wall times (the HHIM initialisations included) "
+            f"{run_minutes:.1f} min. Cells: "
             f"mean +- standard error over seeds of the success rate (12 layouts x "
             f"--eval-episodes per setting and seed: 120 for the paper preset, 60 for quick)"
             f"{paper_cells}. A run's best policy is its evaluation with the highest "
@@ -513,12 +587,25 @@ def plot(table, paper, results_dir, suffix: str = "", protocol: str = PROTOCOLS[
     plt.close("all")
 
 
+def list_presets() -> None:
+    """Without --preset: what each preset runs and costs, then exit status 2."""
+    lines = [f"  --preset {name:<6} {seeds} seed{'s' if seeds > 1 else ''}, {iterations['flat']} "
+             f"iterations (flat rows) / {iterations['hierarchical']} (hierarchical): "
+             f"{PRESET_TIMES[name]}"
+             for name, (seeds, iterations, _, _) in PRESETS.items()]
+    print("reproduce.py runs Table 1 with a preset; choose one:\n" + "\n".join(lines)
+          + "\n  (--table-only rebuilds the tables of finished runs)", file=sys.stderr)
+    raise SystemExit(2)
+
+
 def main(args: Args) -> None:
     start = time.time()
+    if args.preset is None and not args.table_only:
+        list_presets()
     if args.results is None:
         args.results = os.path.join("results",
                                     *([] if args.world == worlds.DEFAULT_WORLD else [args.world]),
-                                    *([] if args.preset == "paper" else [args.preset]))
+                                    *([] if args.preset in (None, "paper") else [args.preset]))
     cli.check_writable(args.results, "--results", folder=True)
     if args.table_only and not aggregate(os.path.join(args.results, "runs")):
         cli.exit_with_error(f"--table-only: no finished runs (RUN/results.json) in "
@@ -527,6 +614,7 @@ def main(args: Args) -> None:
     if not args.table_only:
         cli.check_writable(args.data_dir, "--data-dir", folder=True)
         jobs = build_jobs(args)
+        set_damaged_aside(jobs)
         stale = [why for job in jobs
                  if os.path.exists(job.done_file)
                  and (why := not_reusable(job, args.mlp_input, worlds.get_world(args.world)))]

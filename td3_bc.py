@@ -13,11 +13,10 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Annotated, ClassVar
 
 import numpy as np
 import torch
-import torch.nn as nn
 import torch.nn.functional as F
 from tqdm import trange
 
@@ -37,7 +36,7 @@ class Args(harness.TrainArgs):
                               "alpha": cli.NON_NEGATIVE}
     learning_rate: float = 3e-4
     """Adam learning rate of actor and critics"""
-    gamma: float | None = None
+    gamma: Annotated[float | None, cli.unset("FLOAT")] = None
     """discount factor per env step (default: the world's, 0.99 in PointMazeNav-v0)"""
     tau: float = 0.005
     """Polyak rate of the target networks"""
@@ -51,20 +50,6 @@ class Args(harness.TrainArgs):
     """weight of the RL term: lambda = alpha / mean |Q|"""
 
 
-class Critic(nn.Module):
-    """Two Q-networks Q_1, Q_2 over (normalised features, action)."""
-
-    def __init__(self, feature_mean: torch.Tensor, feature_std: torch.Tensor):
-        super().__init__()
-        self.register_buffer("feature_mean", feature_mean)
-        self.register_buffer("feature_std", feature_std)
-        self.q1, self.q2 = (networks.mlp(len(feature_mean) + 2, 1) for _ in range(2))
-
-    def forward(self, features, actions):
-        x = torch.cat([(features - self.feature_mean) / self.feature_std, actions], dim=1)
-        return self.q1(x)[:, 0], self.q2(x)[:, 0]
-
-
 class TD3BC:
     """Actor, twin critic, their targets and optimisers; `update` is one TD3+BC iteration."""
 
@@ -73,7 +58,7 @@ class TD3BC:
         self.actor = networks.DeterministicMLP(mlp_input=args.mlp_input).to(feature_mean.device)
         self.actor.feature_mean.copy_(feature_mean)
         self.actor.feature_std.copy_(feature_std)
-        self.critic = Critic(feature_mean, feature_std).to(feature_mean.device)
+        self.critic = networks.TwinQ(feature_mean, feature_std).to(feature_mean.device)
         self.actor_target, self.critic_target = copy.deepcopy(self.actor), copy.deepcopy(self.critic)
         self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=args.learning_rate)
         self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=args.learning_rate)
@@ -114,14 +99,9 @@ def main(args: Args) -> None:
     harness.seed_everything(args.seed)
     device = harness.train_device(args)
     data = harness.load_training_data(args)
-    maps = common.dataset_maps(data)
-    features, next_features = (
-        common.mlp_input(args.mlp_input, data[key], common.flat_targets(data), maps,
-                         data["episode_ids"])
-        for key in ("observations", "next_observations"))
-    tensors = {k: torch.as_tensor(v, device=device) for k, v in {
-        "features": features, "next_features": next_features, "actions": data["actions"],
-        "rewards": data["rewards"], "not_dones": 1.0 - data["terminals"].astype(np.float32)}.items()}
+    transitions = common.flat_transitions(data, args.mlp_input)
+    tensors = {k: torch.as_tensor(v, device=device) for k, v in transitions.items()}
+    features = transitions["features"]
     agent = TD3BC(args, *(s.to(device) for s in networks.input_statistics(features)))
     rng = np.random.default_rng(args.seed)
 

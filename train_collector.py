@@ -10,11 +10,9 @@ entropy tuning) on the sub-goal task. The HL decides exactly at Algorithm 1's se
 same features (`common.ll_features`) as the offline learners, so its data fits their generative
 model.
 
-LL sub-task, as the LL sees it (`ll_outcomes`): the sub-episode ends when the agent leaves the
-tile where the HL action began; every step earns the distance (tiles) it closed towards the
-sub-goal tile's centre, and entering the sub-goal tile adds exp(-(|v| / 12)^2) (|v| in tiles/s at
-that step: an arrival the next sub-goal can still turn from); gamma 0.98. Running out of the H
-steps does not end it (the critic bootstraps).
+LL sub-task (`ll_outcomes`): it ends when the agent leaves the tile where the HL action began;
+progress towards the sub-goal tile is rewarded, and an arrival the more the slower it is; gamma
+0.98; running out of the H steps does not end it (the critic bootstraps).
 Schedule: for the first 300k env steps the HL acts uniformly at random (among the free
 neighbours) and does not learn, and SAC pre-trains the LL on these random sub-goals; then the LL
 is fixed and the HL learns over it (epsilon 1 -> 0.02 over 210k steps), so that the HL's MDP is
@@ -33,9 +31,8 @@ on setting 1 and rewrites `collector.json` (every checkpoint with its success) a
 (stochastic weight averaging, against the two-tile loops that single checkpoints' Q noise makes),
 the last LL, evaluated on --final-eval-episodes per layout of setting 1.
 
-The runs that chose each default, and what was tried and dropped: docs/collector.md. What reads a
-run: `select_collectors.py` (-> collectors/), `benchmarks/collector_premise.py` (the premise
-figures of a checkpoint), `benchmarks/collector_failures.py`.
+The runs behind each default, and what was dropped: docs/collector.md. A run is read by
+`select_collectors.py` (-> collectors/) and `benchmarks/collector_{premise,failures}.py`.
 
     python train_collector.py                                    # runs/collector-s0
     python train_collector.py --out runs/collector-s0 --resume   # continue a stopped run
@@ -48,7 +45,7 @@ import json
 import os
 import time
 from dataclasses import asdict, dataclass
-from typing import ClassVar
+from typing import Annotated, ClassVar
 
 import numpy as np
 import torch
@@ -94,7 +91,7 @@ class Args:
     checkpoint (the one nearest 0.70, select_collectors.py) lies there; 0 = none"""
     seed: int = 0
     """seed of the networks, the exploration and the episodes"""
-    out: str | None = None
+    out: Annotated[str | None, cli.unset("PATH")] = None
     """run folder (default: runs/collector-sSEED)"""
     resume: bool = False
     """continue the run in --out from its train_state.pt"""
@@ -172,9 +169,7 @@ class Args:
     """SAC's entropy target (the action has 2 dimensions)"""
 
 
-# ----------------------------------------------------------------------------------------------
-# The maps of every (data layout, goal), so that HER can relabel to any reached tile
-# ----------------------------------------------------------------------------------------------
+# --- The maps of every (data layout, goal), so that HER can relabel to any reached tile -------
 
 
 class GoalMaps:
@@ -211,9 +206,7 @@ class GoalMaps:
             self.maps.prior[row], self.ready[row] = built.prior[0], True
 
 
-# ----------------------------------------------------------------------------------------------
-# HL: segment returns (Eq. 5), HER, n-step windows
-# ----------------------------------------------------------------------------------------------
+# --- HL: segment returns (Eq. 5), HER, n-step windows -----------------------------------------
 
 
 def segment_returns(lengths: np.ndarray, dones: np.ndarray, gamma: float) -> np.ndarray:
@@ -250,9 +243,7 @@ def n_step_windows(first: np.ndarray, goals: np.ndarray, end_tiles: np.ndarray,
     return last, total[last + 1] - total[first], done
 
 
-# ----------------------------------------------------------------------------------------------
-# LL: the sub-task's reward (SAC learns it: online_rl.SAC)
-# ----------------------------------------------------------------------------------------------
+# --- LL: the sub-task's reward (SAC learns it: online_rl.SAC) ---------------------------------
 
 
 def ll_outcomes(states: np.ndarray, next_states: np.ndarray, segment_tiles: np.ndarray,
@@ -274,9 +265,7 @@ def ll_outcomes(states: np.ndarray, next_states: np.ndarray, segment_tiles: np.n
     return (hit * arrival + progress_weight * progress).astype(np.float32), left, hit
 
 
-# ----------------------------------------------------------------------------------------------
-# Training
-# ----------------------------------------------------------------------------------------------
+# --- Training ---------------------------------------------------------------------------------
 
 
 class Collector:
@@ -347,8 +336,7 @@ class Collector:
         choice is uniform over the free neighbours (the masking VRN's argmax is always free)."""
         z = common.vrn_input(self.states[rows], self.goal_maps.maps, self.map_rows[rows])
         allowed = ~networks.readout(networks.walls_of(z))
-        options = np.where(allowed, self.rng.random((len(rows), common.NUM_OPTIONS)), -1.0)
-        options = options.argmax(axis=1)
+        options = np.where(allowed, self.rng.random((len(rows), common.NUM_OPTIONS)), -1).argmax(1)
         greedy = self.rng.random(len(rows)) >= self.epsilon()
         if greedy.any():
             with torch.no_grad():
@@ -395,8 +383,7 @@ class Collector:
             actions = self.rng.uniform(-1, 1, size=(len(self.envs), 2)).astype(np.float32)
         else:
             with torch.no_grad():
-                inputs = torch.as_tensor(features, device=self.device)
-                actions = self.sac.actor.sample(inputs)[0]
+                actions = self.sac.actor.sample(torch.as_tensor(features, device=self.device))[0]
             actions = actions.cpu().numpy()
         next_states = self.states.copy()
         terminated = np.zeros(len(self.envs), dtype=bool)
@@ -523,7 +510,7 @@ def plot_curve(path: str, history: list, final: dict | None = None) -> None:
     fig.tight_layout()
     fig.savefig(path + ".tmp.png", dpi=120)
     plt.close(fig)
-    os.replace(path + ".tmp.png", path)
+    os.replace(path + ".tmp.png", path)  # a reader never sees a half-written figure
 
 
 def save_checkpoint(collector: Collector, out: str, history: list, timing: dict) -> dict:
@@ -568,8 +555,7 @@ def averaged_entry(entries: list) -> dict:
     average = AveragedModel(networks.build_network(entries[0]["hl"]))
     for entry in entries:  # the first update copies, the later ones average
         average.update_parameters(networks.build_network(entry["hl"]))
-    hl = average.module
-    return {**entries[-1], "hl": {**entries[-1]["hl"], "state_dict": hl.state_dict()}}
+    return {**entries[-1], "hl": {**entries[-1]["hl"], "state_dict": average.module.state_dict()}}
 
 
 def save_final(out: str, args: Args, history: list) -> dict:

@@ -42,7 +42,7 @@ import platform
 import sys
 import time
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Annotated, ClassVar
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
@@ -89,7 +89,7 @@ class Args:
     """seed of the random actions, the collection and the evaluation"""
     skip_collect: bool = False
     """skip (d), (e) and (h): the collection and evaluation timings, and the estimates"""
-    out: str | None = None
+    out: Annotated[str | None, cli.unset("PATH")] = None
     """also write the figures as JSON to this path"""
 
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 import os
 import sys
 from dataclasses import dataclass
+from typing import Annotated
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import cli  # noqa: E402
@@ -31,7 +32,7 @@ class Args:
     """the results folder of the relative form (its runs/ holds the finished runs)"""
     paper: str
     """the results folder of the paper form"""
-    out: str | None = None
+    out: Annotated[str | None, cli.unset("PATH")] = None
     """also write the table (Markdown) here"""
 
 

@@ -22,7 +22,7 @@ import json
 import os
 import sys
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Annotated, ClassVar
 
 import numpy as np
 import torch
@@ -44,7 +44,7 @@ class Args(horible_stage2.Args):
     holdout_episodes: int = 600
     """episodes (a fixed random subset) kept out of stage 2's training, on which the fit of Q is
     measured"""
-    out: str | None = None
+    out: Annotated[str | None, cli.unset("PATH")] = None
     """run folder: train.npz, stage 2's checkpoint.pt and results.json, q_fit.json, q_fit.png
     (default: runs/q_fit-DATASET-sSEED)"""
 

@@ -25,7 +25,7 @@ import json
 import os
 import sys
 from dataclasses import dataclass
-from typing import ClassVar, Literal
+from typing import Annotated, ClassVar, Literal
 
 import numpy as np
 
@@ -49,7 +49,7 @@ class Args:
     """the training run's --seed: its Table 1 evaluation episodes and reset seeds are used"""
     protocol: Literal["sampled", "mean"] = "sampled"
     """the evaluation protocol (evaluation.PROTOCOLS) of both evaluations"""
-    out: str | None = None
+    out: Annotated[str | None, cli.unset("PATH")] = None
     """also write the figures as JSON here"""
 
 

@@ -3,6 +3,7 @@ the expert on a user's own maze."""
 
 import contextlib
 import io
+import os
 
 import numpy as np
 import pytest
@@ -11,7 +12,7 @@ import collect_data
 import common
 import dataset_io
 import evaluation
-from conftest import run_main
+from conftest import main_exit, run_main
 
 
 @pytest.fixture(scope="module")
@@ -150,3 +151,117 @@ def test_expert_on_a_users_own_maze(with_wall):
     shortest = common.bfs_distances(maze.astype(bool), (20, 18))[3, 3]
     lengths = np.array(result["lengths"])[result["successes"]]
     assert lengths.mean() < 15 * shortest  # 0.1 s steps, about 1 tile/s or faster
+
+
+# --hl-epsilon and --ll-noise: the two axes of sub-optimality, from the committed collector
+
+SMALL = ["--rollouts-per-pair", "1", "--pairs-per-layout", "2", "--eval-episodes", "0"]
+
+
+@pytest.fixture(scope="module")
+def collect_small(tmp_path_factory):
+    """collect(*argv) -> the loaded dataset of a 24-episode collection by collectors/optimal.pt."""
+    folder, made = tmp_path_factory.mktemp("suboptimal"), {}
+
+    def collect(*argv):
+        if argv not in made:
+            path = folder / f"{len(made)}.npz"
+            with contextlib.redirect_stdout(io.StringIO()):
+                run_main("collect_data.py", "--quality", "optimal", *SMALL, *argv, "--out", path)
+            made[argv] = dataset_io.load_dataset(str(path))
+        return made[argv]
+    return collect
+
+
+def _first_steps(data) -> np.ndarray:
+    return np.flatnonzero(np.append(True, np.diff(data["episode_ids"]) != 0))
+
+
+def _non_wall_options(data, index) -> np.ndarray:
+    """Whether the option executed at each step of `index` points from the agent's tile into a
+    free tile of its episode's layout."""
+    tiles = common.tiles_of(data["observations"][index, :2])
+    cells = tiles + common.DIRECTIONS[data["expert_options"][index]]
+    return ~data["layouts"][data["episode_ids"][index], cells[:, 0], cells[:, 1]]
+
+
+def test_hl_epsilon_executes_random_non_wall_options(collect_small):
+    greedy, random_hl = collect_small(), collect_small("--hl-epsilon", "1")
+    assert greedy["meta"]["collector"].endswith("optimal.pt")
+    for data in (greedy, random_hl):
+        starts = _segment_starts(data)
+        assert _non_wall_options(data, starts).all()  # no option ever points into a wall
+    # the first decisions are taken in the same states (same seed): epsilon 1 replaces the argmax
+    # by a uniform non-wall option, which differs from it in about half the episodes or more
+    g, r = _first_steps(greedy), _first_steps(random_hl)
+    assert np.array_equal(greedy["observations"][g], random_hl["observations"][r])
+    differs = greedy["expert_options"][g] != random_hl["expert_options"][r]
+    assert 0.3 <= differs.mean() < 1.0
+    assert _success_rate(random_hl) < _success_rate(greedy)
+    starts = _segment_starts(random_hl)
+    assert len(np.unique(random_hl["expert_options"][starts])) == 4
+
+
+def test_ll_noise_perturbs_the_actions_within_the_action_space(collect_small):
+    clean, noisy = collect_small(), collect_small("--ll-noise", "0.2")
+    assert (np.abs(noisy["actions"]) <= 1.0).all()
+    c, n = _first_steps(clean), _first_steps(noisy)  # the same start states and first HL actions
+    assert np.array_equal(clean["observations"][c], noisy["observations"][n])
+    assert np.array_equal(clean["expert_options"][c], noisy["expert_options"][n])
+    difference = noisy["actions"][n] - clean["actions"][c]
+    assert (np.abs(difference) > 1e-4).mean() > 0.5 and np.abs(difference).max() < 1.0
+
+
+def test_ll_noise_has_the_given_std(collect_small):
+    """The noisy LL against the collector's on the states of a dataset: the difference is
+    Gaussian noise of std --ll-noise where the clean action leaves room for it."""
+    data = collect_small()
+    states, tiles = data["observations"], common.tiles_of(data["observations"][:, :2])
+    subgoals = tiles + common.DIRECTIONS[data["expert_options"]]
+    path = os.path.join(collect_data.COLLECTORS, "optimal.pt")
+    clean = collect_data.collecting_policy(path, "optimal", 0)
+    noisy = collect_data.collecting_policy(path, "optimal", 0, ll_noise=0.1)
+    features = common.mlp_input(clean.mlp_input, states, subgoals, common.dataset_maps(data),
+                                data["episode_ids"])
+    a, b = clean.low_level(features, None), noisy.low_level(features, None)
+    assert (np.abs(b) <= 1.0).all()
+    room = np.abs(a) < 0.6  # clipping would need noise of 4 std
+    diff = (b - a)[room]
+    assert room.sum() > 1000 and np.std(diff) == pytest.approx(0.1, rel=0.1)
+    assert abs(np.mean(diff)) < 0.01
+    again = collect_data.collecting_policy(path, "optimal", 0, ll_noise=0.1)
+    assert np.array_equal(again.low_level(features, None), b)  # seeded from --seed
+
+
+def test_same_seed_same_dataset_and_meta_records_the_options(collect_small):
+    argv = ("--hl-epsilon", "0.5", "--ll-noise", "0.1")
+    first = collect_small(*argv)
+    second = collect_small(*argv, "--batch", "500")  # a second collection, same options and seed
+    for key in first:
+        if key != "meta":
+            assert np.array_equal(first[key], second[key]), key
+    other_seed = collect_small(*argv, "--seed", "1")
+    assert not np.array_equal(first["observations"][:5], other_seed["observations"][:5])
+    assert (first["meta"]["hl_epsilon"], first["meta"]["ll_noise"]) == (0.5, 0.1)
+    assert (collect_small()["meta"]["hl_epsilon"], collect_small()["meta"]["ll_noise"]) == (0, 0)
+
+
+def test_suboptimality_applies_to_a_collector_checkpoint(collect_small):
+    path = os.path.join(collect_data.COLLECTORS, "mediocre.pt")
+    data = collect_small("--collector", path, "--hl-epsilon", "0.3", "--ll-noise", "0.1")
+    assert data["meta"]["collector"].endswith("mediocre.pt")
+    assert (data["meta"]["hl_epsilon"], data["meta"]["ll_noise"]) == (0.3, 0.1)
+    assert _non_wall_options(data, _segment_starts(data)).all()
+    assert (np.abs(data["actions"]) <= 1.0).all()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--hl-epsilon", "1.5"], "--hl-epsilon 1.5: must be in [0, 1]"),
+    (["--hl-epsilon", "-0.1"], "--hl-epsilon -0.1: must be in [0, 1]"),
+    (["--ll-noise", "-1"], "--ll-noise -1.0: must be >= 0"),
+    (["--ll-noise", "nan"], "--ll-noise nan: must be >= 0"),
+])
+def test_bad_suboptimality_values_are_one_line_errors(capsys, tmp_path, argv, message):
+    status, error = main_exit(capsys, "collect_data.py", *argv, "--out", tmp_path / "x.npz")
+    assert status == 2 and error == f"error: {message}\n"
+    assert not (tmp_path / "x.npz").exists()

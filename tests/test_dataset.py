@@ -175,8 +175,12 @@ def test_bad_dataset_raises_value_error_naming_file_and_problem(tmp_path, case):
     assert re.search(pattern, message), message
 
 
-def test_missing_file(tmp_path):
-    assert "no such file" in _load_error(tmp_path / "nowhere.npz")
+def test_a_missing_file_names_the_command_that_makes_it(tmp_path):
+    path = tmp_path / "nowhere.npz"
+    assert _load_error(path).endswith(
+        f"no such file; python collect_data.py --quality optimal --out {path} makes one")
+    path = tmp_path / "my-mediocre.npz"
+    assert f"collect_data.py --quality mediocre --out {path}" in _load_error(path)
 
 
 def test_directory_is_not_a_dataset(tmp_path):

@@ -4,6 +4,7 @@ run folders, and a table with nothing to tabulate; each a one-line error with ex
 import dataclasses
 import os
 import sys
+import typing
 
 import pytest
 
@@ -17,6 +18,7 @@ import hbcq
 import hhim
 import horible_stage1
 import horible_stage2
+import iql
 import plot_options
 import reproduce
 import select_collectors
@@ -30,7 +32,7 @@ import collector_premise  # noqa: E402
 import q_fit  # noqa: E402
 import row_ablations  # noqa: E402
 
-MODULES = [bc, td3_bc, hhim, horible_stage1, horible_stage2, hbcq, collect_data, plot_options,
+MODULES = [bc, td3_bc, iql, hhim, horible_stage1, horible_stage2, hbcq, collect_data, plot_options,
            reproduce, export_minari, bench, train_collector, select_collectors, row_ablations,
            collector_premise, q_fit]
 
@@ -47,13 +49,34 @@ def _refused(call, capsys) -> str:
 
 @pytest.mark.parametrize("module", MODULES, ids=lambda m: m.__name__)
 def test_every_numeric_argument_has_a_range(module):
+    hints = typing.get_type_hints(module.Args)  # Annotated[X, ...] -> X
     numeric = {f.name for f in dataclasses.fields(module.Args)
-               if str(f.type).split(" |")[0] in ("int", "float")}
+               if {int, float} & set(typing.get_args(hints[f.name]) or [hints[f.name]])}
+    if module is td3_bc:  # an int, a float, and an Annotated float | None are all found
+        assert {"iterations", "alpha", "gamma"} <= numeric
     assert numeric == set(getattr(module.Args, "RANGES", {})), module.__name__
+
+
+@pytest.mark.parametrize("module", MODULES, ids=lambda m: m.__name__)
+def test_help_opens_with_the_scripts_purpose_and_shows_one_default_per_option(module, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        cli.parse(module.Args, ["--help"])
+    assert exit_info.value.code == 0
+    text = " ".join(capsys.readouterr().out.split())  # the help's words, unwrapped
+    purpose = cli.purpose(module.Args)
+    assert purpose and purpose == " ".join(module.__doc__.split("\n\n")[0].split())
+    assert text.startswith("usage: ") and purpose in text.split("╭")[0], text[:300]
+    assert "(default: None)" not in text and "{None}" not in text
+
+
+def test_the_purpose_is_the_module_docstrings_first_paragraph():
+    assert cli.purpose(bc.Args) == ('Behavioural cloning, the flat "BC" and "BC VRN" rows of '
+                                    "Table 1 (Sect. 5.3).")
 
 
 BAD_NUMBERS = [
     (bc, ["--iterations", "-5"], "--iterations -5: must be >= 1"),
+    (iql, ["--expectile", "1.5"], "--expectile 1.5: must be in [0.5, 1]"),
     (bc, ["--eval-every", "0"], "--eval-every 0: must be >= 1"),
     (bc, ["--batch-size", "0"], "--batch-size 0: must be >= 1"),
     (bc, ["--eval-episodes", "0"], "--eval-episodes 0: must be >= 1"),
@@ -138,7 +161,7 @@ def test_unwritable_outputs_are_refused_before_any_work(a_file, tmp_path, capsys
                                                         out=str(a_file / "x.png"))),
             f"--out {a_file / 'x.png'}: no such directory {a_file}"),
         "reproduce.py --results": (
-            lambda: reproduce.main(reproduce.Args(results=str(a_file / "results"))),
+            lambda: reproduce.main(reproduce.Args(preset="quick", results=str(a_file / "results"))),
             f"--results {a_file / 'results'}: {a_file} is not a directory"),
     }
     for name, (call, message) in calls.items():
@@ -202,3 +225,8 @@ def test_reproduce_starts_unfinished_jobs_with_overwrite():
     trains = [job for job in jobs if not job.name.startswith("data-")]
     assert trains and all("--overwrite" in job.command for job in trains)
     assert all(job.done_file.endswith("results.json") for job in trains)
+
+
+def test_an_option_that_would_do_nothing_is_refused(capsys):
+    assert _refused(lambda: bc.main(cli.parse(bc.Args, ["--vrn-residual"])), capsys) == (
+        "--vrn-residual changes the VRN of --arch vrn; --arch mlp has none")

@@ -242,6 +242,15 @@ def test_tiny_end_to_end_run(tmp_path, capsys):
     capsys.readouterr()
     reproduce.main(cli.parse(reproduce.Args, command[1:]))  # resumes: nothing left to run
     assert "20 jobs, 20 already done, 0 to run" in capsys.readouterr().out
+    cut = results / "runs" / "bc-mediocre-s0" / "results.json"  # a bad copy, a full disk
+    half = cut.read_text()[:100]
+    cut.write_text(half)
+    reproduce.main(cli.parse(reproduce.Args, command[1:]))  # that job alone runs again
+    out = capsys.readouterr().out
+    assert f"damaged: {cut} does not parse (JSONDecodeError" in out
+    assert "20 jobs, 19 already done, 1 to run" in out and "finished bc-mediocre-s0" in out
+    assert reproduce.load_results(str(cut))[1] is None
+    assert (cut.parent / "results.json.damaged").read_text() == half
 
 
 def test_best_policy_is_one_evaluation_chosen_on_setting_1_ties_to_the_later():
@@ -286,7 +295,8 @@ def test_a_failed_job_still_writes_the_table_then_exits_1(tmp_path, monkeypatch,
     jobs = [finished, _job(tmp_path, "bad", code=1, log=tmp_path / "log.txt")]
     monkeypatch.setattr(reproduce, "build_jobs", lambda args: jobs)
     with pytest.raises(SystemExit) as exit_info:
-        reproduce.main(reproduce.Args(results=str(tmp_path), data_dir=str(tmp_path), workers=1))
+        reproduce.main(reproduce.Args(preset="smoke", results=str(tmp_path),
+                                      data_dir=str(tmp_path), workers=1))
     assert "1 of 2 jobs did not finish" in str(exit_info.value)
     assert "1 jobs did not finish: bad" in capsys.readouterr().out
     assert "1 seed per row" in (tmp_path / "table1.md").read_text()
@@ -299,9 +309,8 @@ def test_finished_files_made_in_another_world_are_refused(tmp_path, capsys):
     np.savez(data_dir / "optimal.npz",
              meta=json.dumps({"physics": {**common.physics(), "REVERSE_THRUST": 0.15}}))
     np.savez(data_dir / "mediocre.npz", meta=json.dumps({"physics": common.physics()}))  # fine
+    _fake_run(results / "runs", "bc", "optimal", 0, [0.5] * 3, [0.5] * 3)
     run = results / "runs" / "bc-optimal-s0"
-    run.mkdir(parents=True)
-    (run / "results.json").write_text("{}")
     torch.save({"format": checkpoints.CHECKPOINT_FORMAT, "algorithm": "bc"},
                run / "checkpoint.pt")  # no physics record: world v2
     with pytest.raises(SystemExit) as exit_info:
@@ -359,8 +368,47 @@ def test_another_worlds_table_has_its_rows_and_no_paper_values(tmp_path):
     report = reproduce.write_report(reproduce.Args(results=str(tmp_path), table_only=True,
                                                    world="pointmaze-large"), 1.0)
     assert report.startswith("# Table 1's rows in pointmaze-large")
-    assert "`python reproduce.py --world pointmaze-large --table-only" in report
+    assert ("`python reproduce.py --world pointmaze-large` (the tables rebuilt from its finished "
+            "runs by --table-only)") in report
     assert "| BC | " + "0.600 +- 0.100 | " * 3 + "- | - | - |" in report
     assert "| HBCQ |" not in report and "| Stage 1 |" not in report
     assert "Fidelity" not in report and "HBCQ" not in report
     assert "H.3 (stage 2 improves on stage 1 w init on mediocre data):" in report
+
+
+def test_a_run_whose_results_json_is_damaged_is_named_and_left_out_of_the_table(tmp_path, capsys):
+    runs = tmp_path / "runs"
+    for seed in (0, 1, 2):
+        _fake_run(runs, "bc", "optimal", seed, [0.5] * 3, [0.5] * 3)
+    whole = json.loads((runs / "bc-optimal-s0" / "results.json").read_text())
+    assert reproduce.load_results(str(runs / "bc-optimal-s0" / "results.json")) == (whole, None)
+    cut, keyless = (runs / f"bc-optimal-s{seed}" / "results.json" for seed in (1, 2))
+    cut.write_text(cut.read_text()[:40])
+    keyless.write_text(json.dumps({**whole, "curve": [{"iteration": 10, "sampled": {}}]}))
+    assert reproduce.load_results(str(cut))[1].startswith("does not parse (JSONDecodeError")
+    assert reproduce.load_results(str(keyless))[1].startswith("lacks a figure (KeyError")
+    assert reproduce.load_results(str(tmp_path / "none.json"))[1].startswith("does not parse")
+    (tmp_path / "list.json").write_text("[]")
+    assert reproduce.load_results(str(tmp_path / "list.json")) == (None, "is not a JSON object")
+    (tmp_path / "part.json").write_text(json.dumps({"curve": [], "sampled": {}}))
+    assert reproduce.load_results(str(tmp_path / "part.json")) == (None, "lacks wall_time_s, mean")
+    report = reproduce.write_report(reproduce.Args(results=str(tmp_path), table_only=True), 0.0)
+    err = capsys.readouterr().err
+    assert err.splitlines() == [f"damaged: {cut} does not parse (JSONDecodeError: "
+                                f"{err.splitlines()[0].split('JSONDecodeError: ')[1]}",
+                                f"damaged: {keyless} lacks a figure (KeyError: 'mean'); left out "
+                                "of the table"]
+    assert err.splitlines()[0].endswith("; left out of the table")
+    assert reproduce.aggregate(str(runs))["BC", "optimal"]["seeds"] == 1
+    assert "1 seed per row" in report and "this invocation" not in report
+
+
+def test_without_a_preset_the_presets_are_listed_and_nothing_runs(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exit_info:
+        reproduce.main(cli.parse(reproduce.Args, []))
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    for name, (seeds, iterations, _, _) in reproduce.PRESETS.items():
+        assert f"--preset {name:<6} {seeds} seed" in err and reproduce.PRESET_TIMES[name] in err
+    assert os.listdir(tmp_path) == []

@@ -1,4 +1,4 @@
-"""TensorBoard: a training run's event file holds exactly the tags that the README lists, and a
+"""TensorBoard: a training run's event file holds exactly the tags that docs/algorithms.md lists, and a
 run that --overwrite replaces leaves no stale event file behind."""
 
 import glob
@@ -12,15 +12,16 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 from conftest import ROOT, run_main
 
 
-def readme_tags(row: str) -> set:
-    """The backquoted tags of one row of the README's TensorBoard table."""
-    section = open(os.path.join(ROOT, "README.md")).read().split("## TensorBoard\n")[1]
+def documented_tags(row: str) -> set:
+    """The backquoted tags of one row of the TensorBoard table in docs/algorithms.md."""
+    with open(os.path.join(ROOT, "docs", "algorithms.md")) as f:
+        section = f.read().split("## TensorBoard\n")[1]
     line = next(line for line in section.splitlines() if line.startswith(f"| {row} |"))
     return set(re.findall(r"`([a-z_0-9]+/[a-z_0-9]+)`", line))
 
 
-@pytest.mark.parametrize("script", ["bc.py", "td3_bc.py"])
-def test_event_file_holds_the_tags_the_readme_lists(tiny_dataset, tmp_path, script):
+@pytest.mark.parametrize("script", ["bc.py", "td3_bc.py", "iql.py"])
+def test_event_file_holds_the_tags_the_docs_list(tiny_dataset, tmp_path, script):
     out = tmp_path / "run"
     out.mkdir()
     (out / "results.json").write_text("{}")  # a finished run that --overwrite replaces
@@ -34,6 +35,6 @@ def test_event_file_holds_the_tags_the_readme_lists(tiny_dataset, tmp_path, scri
     accumulator = EventAccumulator(events[0])
     accumulator.Reload()
     tags = set(accumulator.Tags()["scalars"])
-    assert tags == readme_tags(f"`{script}`") | readme_tags("every training script")
+    assert tags == documented_tags(f"`{script}`") | documented_tags("every training script")
     for tag in tags:
         assert [event.step for event in accumulator.Scalars(tag)] == [100], tag
