@@ -44,6 +44,10 @@ GRID = 25  # tiles per side
 T_MAX = 500  # episode horizon T
 DIRECTIONS = np.array([[0, 1], [1, 0], [0, -1], [-1, 0]])  # (di, dj) of N (+y), E (+x), S, W
 NUM_DATA_LAYOUTS = 12  # ids 0-11: data layouts (settings 1, 2); ids 12-23: held-out (setting 3)
+# which start/goal pairs the settings hold, recorded in every results.json: 2 since setting 2 is
+# the paper's (setting 1's pairs and their swaps); before, it held every pair of setting 1's tiles
+# but setting 1's own
+SETTINGS_REVISION = 2
 PAIR_DISTANCE = (10, 32)  # shortest-path length (moves) of every start/goal pair
 LAYOUT_SEED = 20230918  # the generator's seed: the 24 layouts are fixed
 WALL_FRACTION = (0.10, 0.12)  # share of interior tiles that are wall, drawn uniformly per layout
@@ -166,18 +170,9 @@ def _pairs(layout_id: int, count: int) -> tuple:
 def _setting_pairs(setting: int) -> tuple:
     if setting == 1:
         return tuple((lid, s, g) for lid in range(NUM_DATA_LAYOUTS) for s, g in _pairs(lid, 25))
-    if setting == 2:
-        result = []
-        for lid in range(NUM_DATA_LAYOUTS):
-            own = set(_pairs(lid, 25))
-            tiles = sorted({t for pair in own for t in pair})
-            distances = {g: bfs_distances(layouts()[lid], g) for g in tiles}
-            for s in tiles:
-                for g in tiles:
-                    d = distances[g][s]
-                    if s != g and (s, g) not in own and PAIR_DISTANCE[0] <= d <= PAIR_DISTANCE[1]:
-                        result.append((lid, s, g))
-        return tuple(result)
+    if setting == 2:  # setting 1's pairs and each of them swapped, goal tile to start tile
+        return tuple(dict.fromkeys((lid, *pair) for lid in range(NUM_DATA_LAYOUTS)
+                                   for s, g in _pairs(lid, 25) for pair in ((s, g), (g, s))))
     if setting == 3:
         return tuple((lid, s, g) for lid in range(NUM_DATA_LAYOUTS, 2 * NUM_DATA_LAYOUTS)
                      for s, g in _pairs(lid, 50))
@@ -188,8 +183,8 @@ def start_goal_pairs(setting: int) -> list[tuple[int, tuple[int, int], tuple[int
     """The fixed (layout_id, start_tile, goal_tile) pairs of an evaluation setting (Sect. 5.1).
 
     1: 25 pairs on each data layout (where the data is collected).
-    2: the data layouts, pairs formed from all start and goal tiles of setting 1 (a start may now
-       be a goal and vice versa), setting 1's own pairs left out.
+    2: setting 1's pairs and the same pairs swapped (a start tile is now a goal and vice versa:
+       "we additionally allow start tiles being goal tiles and vice versa", Sect. 5.1).
     3: 50 pairs on each held-out layout.
     Every pair is PAIR_DISTANCE (10-32) moves apart.
     """

@@ -26,7 +26,8 @@ from common import NUM_DATA_LAYOUTS
 from dataset_io import MINARI_PREFIX, load_dataset_or_exit
 from evaluation import PROTOCOLS, Policy, eval_seed, evaluate_settings
 from networks import BCQ_THRESHOLD, VALUE_SCALE
-from worlds import DEFAULT_WORLD, World, WorldName, get_world
+from env_pointmaze import SETTINGS_REVISION
+from worlds import DEFAULT_WORLD, POINTMAZENAV, World, WorldName, get_world
 
 
 @dataclass
@@ -64,7 +65,7 @@ class TrainArgs:
     eval_only: bool = False
     """only evaluate --checkpoint in the three settings and print the success rates"""
     checkpoint: Annotated[str | None, unset("PATH")] = None
-    """the checkpoint that --eval-only evaluates"""
+    """the checkpoint that --eval-only evaluates (with --eval-only only)"""
     mlp_input: Literal["relative", "paper"] = "relative"
     """the MLP input (common.mlp_input): relative (the offset within the tile, the target minus
     the position, the velocities, cos/sin of the heading, the 8 occupancies) or paper (Sect. 5.1:
@@ -200,6 +201,8 @@ class Run:
     the first log, so that a run refused later (a bad dataset) leaves nothing behind."""
 
     def __init__(self, algorithm: str, args: TrainArgs):
+        if args.checkpoint is not None:
+            exit_with_error("--checkpoint is what --eval-only evaluates; a training run takes none")
         self.algorithm, self.args, self.start = algorithm, args, time.time()
         self.world = world_of(args)
         self.out = run_folder(algorithm, args)
@@ -256,7 +259,9 @@ class Run:
             protocols[protocol] = {"best": best[protocol], "best_iteration": best["iteration"],
                                    "last": self.curve[-1][protocol]}
         results = {"algorithm": self.algorithm, "dataset": self.args.dataset, "seed": self.args.seed,
-                   "world": self.world.name, "mlp_input": self.args.mlp_input, **protocols, "curve": self.curve,
+                   "world": self.world.name, "mlp_input": self.args.mlp_input,
+                   **({"settings_revision": SETTINGS_REVISION} if self.world is POINTMAZENAV
+                      else {}), **protocols, "curve": self.curve,
                    "wall_time_s": round(time.time() - self.start, 1), **extra}
         tmp = os.path.join(self.out, "results.json.tmp")
         with open(tmp, "w") as f:

@@ -517,6 +517,12 @@ def write_report(args: Args, seconds: float) -> str:
              f"settings 1 and 2: two halves of the maze's start/goal cell pairs, setting 3: the "
              f"other PointMaze mazes)")
     paper_cells = "; [the paper's value]" if own_world else ""
+    earlier = sum("settings_revision" not in results for _, results, _ in finished if results)
+    if own_world and earlier:
+        paper_cells += (f". {earlier} of the runs predate setting 2 as the paper defines it (setting "
+                        f"1's pairs and their swaps): their setting-2 figures are of the earlier "
+                        f"setting 2, every pair of setting 1's start and goal tiles but setting 1's "
+                        f"own (benchmarks/setting2.py re-evaluates their best policies)")
     invocation = "" if args.table_only else (f"this invocation: {seconds / 60:.1f} min on "
                                              f"{os.cpu_count()} CPU cores, no GPU used; ")
     text = [f"# {title}\n\nCommand: {command}; {'/'.join(map(str, seeds))} "

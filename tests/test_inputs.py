@@ -230,3 +230,5 @@ def test_reproduce_starts_unfinished_jobs_with_overwrite():
 def test_an_option_that_would_do_nothing_is_refused(capsys):
     assert _refused(lambda: bc.main(cli.parse(bc.Args, ["--vrn-residual"])), capsys) == (
         "--vrn-residual changes the VRN of --arch vrn; --arch mlp has none")
+    assert _refused(lambda: td3_bc.main(cli.parse(td3_bc.Args, ["--checkpoint", "x.pt"])),
+                    capsys) == "--checkpoint is what --eval-only evaluates; a training run takes none"

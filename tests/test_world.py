@@ -126,19 +126,15 @@ def test_tiles_and_directions():
 def test_start_goal_pairs():
     layouts = common.layouts()
     s1, s2, s3 = (common.start_goal_pairs(s) for s in (1, 2, 3))
-    assert len(s1) == 300 and len(s3) == 600
+    assert len(s1) == 300 and len(s2) == 600 and len(s3) == 600
     assert {lid for lid, _, _ in s1} == set(range(12)) == {lid for lid, _, _ in s2}
     assert {lid for lid, _, _ in s3} == set(range(12, 24))
-    assert not set(s1) & set(s2)
-    for lid, start, goal in s1 + s3 + s2[::50]:
+    # setting 2 (Sect. 5.1): setting 1's pairs, and additionally each with start and goal swapped
+    assert set(s2) == set(s1) | {(lid, goal, start) for lid, start, goal in s1}
+    assert not set(s1) & {(lid, goal, start) for lid, start, goal in s1}
+    for lid, start, goal in s1 + s2 + s3:
         d = common.bfs_distances(layouts[lid], goal)[start]
         assert common.PAIR_DISTANCE[0] <= d <= common.PAIR_DISTANCE[1]
-    for lid in range(12):  # setting 2 reuses the start and goal tiles of setting 1
-        tiles = {t for l, s, g in s1 if l == lid for t in (s, g)}
-        pairs2 = [(s, g) for l, s, g in s2 if l == lid]
-        assert {t for p in pairs2 for t in p} <= tiles
-        starts1 = {s for l, s, g in s1 if l == lid}
-        assert any(g in starts1 for _, g in pairs2)  # a former start tile is now a goal
 
 
 def test_evaluation_episodes():
