@@ -12,13 +12,17 @@ refused before anything runs.
 Jobs run in local processes (`--workers`), or on a Dask cluster (`--dask ADDRESS`,
 `pip install -e ".[cluster]"`; the results folder must then be on a filesystem the workers share).
 Every evaluation runs both protocols (evaluation.PROTOCOLS); table1.md holds one Table 1 per
-protocol, the headline ("sampled") first, each with its fidelity figures and verdicts.
+protocol, the headline ("sampled") first, each with its fidelity figures and verdicts, and, for
+the rows whose curves reach 40000 iterations, the budget that `budget_rule` chooses on them.
 `--world pointmaze-large` (or medium, umaze) makes the same table in a Gymnasium-Robotics PointMaze
 world, on datasets collected there, for the rows of WORLD_ROWS and without the paper's values.
 
     python reproduce.py                           # lists the presets with their times, runs none
     python reproduce.py --preset quick            # all rows, 1 seed, short runs (10-30 min, 2 cores)
     python reproduce.py --preset paper            # 10 seeds, 10000 iterations per row (about 20 h)
+    python reproduce.py --preset curves           # 3 seeds to 40000: the curves that choose budgets
+    python reproduce.py --preset curves --refine-from 20000   # stage 2 and HBCQ refine that run
+    python reproduce.py --preset paper --budgets td3_bc 40000 # a row's own iterations
     python reproduce.py --table-only              # rebuild the tables and plots from finished runs
     python reproduce.py --world pointmaze-large --preset quick --seeds 3   # the PointMaze table
 """
@@ -75,23 +79,32 @@ PRESETS = {
     "quick": (1, {"flat": 1000, "hierarchical": 750, "init": 250, "refinement": 750}, 1, 5),
     "paper": (10, {"flat": 10000, "hierarchical": 10000, "init": 2500, "refinement": 10000}, 4, 10),
     "smoke": (1, {"flat": 4, "hierarchical": 4, "init": 4, "refinement": 4}, 1, 1),  # for tests
+    # the learning curves that choose each row's budget (BUDGET_CANDIDATES): an evaluation every
+    # 5000 iterations up to 40000
+    "curves": (3, {"flat": 40000, "hierarchical": 40000, "init": 2500, "refinement": 40000}, 8,
+               10),
 }
 # what each preset costs on a 2-core CPU, two jobs at a time (docs/benchmarks.md)
 PRESET_TIMES = {"quick": "10-30 min, datasets collected included",
                 "paper": "about 20 h (40.7 h of job time)",
-                "smoke": "minutes, most of them collecting the datasets (a check that everything runs)"}
+                "smoke": "minutes, most of them collecting the datasets (a check that everything runs)",
+                "curves": "several days (4 times the paper preset's iterations, 3 seeds)"}
 
 
 @dataclass
 class Args:
-    RANGES: ClassVar[dict] = {"seeds": cli.AT_LEAST_1, "workers": cli.AT_LEAST_1}
-    preset: Annotated[Literal["quick", "paper", "smoke"] | None, cli.unset("{quick,paper,smoke}")] = None
+    RANGES: ClassVar[dict] = {"seeds": cli.AT_LEAST_1, "workers": cli.AT_LEAST_1,
+                              "refine_from": cli.AT_LEAST_1}
+    preset: Annotated[Literal["quick", "paper", "smoke", "curves"] | None,
+                      cli.unset("{quick,paper,smoke,curves}")] = None
     """quick: 1 seed, short runs (1000 iterations flat, 750 hierarchical), one evaluation at the end
     with 5 episodes per layout (10-30 min on 2 cores); paper: 10 seeds, 10000 iterations for every
     row (the paper's N_iter for BC, BC VRN, HHIM and stage 1; the paper gives none for TD3+BC,
     stage 2 and HBCQ) and 2500 for the HHIM initialisation of stage 1 w init (about 20 h); smoke:
-    4 iterations (a check that everything runs, used by the tests). Required unless --table-only
-    (which then reads the paper preset's folder): without it, the presets are listed"""
+    4 iterations (a check that everything runs, used by the tests); curves: 3 seeds, 40000
+    iterations, an evaluation every 5000, the learning curves that choose each row's budget
+    (budget_rule). Required unless --table-only (which then reads the paper preset's folder):
+    without it, the presets are listed"""
     seeds: Annotated[int | None, cli.unset("INT")] = None
     """override the preset's number of seeds"""
     world: worlds.WorldName = worlds.DEFAULT_WORLD
@@ -116,6 +129,13 @@ class Args:
     other form are refused"""
     extra: str = ""
     """extra arguments for every training job, one string (e.g. --extra="--batch-size 32")"""
+    budgets: dict[str, int] = field(default_factory=dict)
+    """iterations of a row other than the preset's, by run name (bc, bc_vrn, td3_bc, hhim,
+    stage1, stage1_init, horible_vrn, hbcq, hhim_init), e.g. --budgets td3_bc 40000 hbcq 20000"""
+    refine_from: Annotated[int | None, cli.unset("INT")] = None
+    """iterations of the stage 1 w init run whose final checkpoint stage 2 and HBCQ refine (Alg.
+    2, l. 12); default: the stage 1 w init row's own run. Another count makes it a job of its
+    own, stage1_init_nN (the curves preset: stage 2 refines stage 1 w init at its budget)"""
 
 
 @dataclass
@@ -126,9 +146,19 @@ class Job:
     needs: list = field(default_factory=list)  # names of the jobs it needs
 
 
+def refined_run(args: Args) -> str:
+    """The run name of the stage 1 w init runs that stage 2 and HBCQ refine: the row's own
+    (stage1_init), or stage1_init_nN for a --refine-from N other than the row's iterations."""
+    own = args.budgets.get("stage1_init",
+                           PRESETS[args.preset or "paper"][1]["hierarchical"])
+    return ("stage1_init" if args.refine_from in (None, own)
+            else f"stage1_init_n{args.refine_from}")
+
+
 def build_jobs(args: Args) -> list[Job]:
     """The job graph: datasets, then seed by seed and dataset by dataset the HHIM init (2500
-    iterations) and every row."""
+    iterations), the stage 1 w init run of --refine-from when it is one of its own, and every
+    row; a row runs the preset's iterations of its kind, or its --budgets."""
     seeds, iterations, eval_divisor, eval_episodes = PRESETS[args.preset]
     seeds = args.seeds or seeds
     runs = os.path.join(args.results, "runs")
@@ -139,14 +169,17 @@ def build_jobs(args: Args) -> list[Job]:
     jobs = [Job(f"data-{dataset}", [sys.executable, "collect_data.py", *world, "--quality",
                                     dataset, "--out", path], path)
             for dataset, path in paths.items()]
+    stage1_init, refined = ROWS["Stage 1, w init"], refined_run(args)
     for seed in range(seeds):
         for dataset, path in paths.items():
-            def train(name, script, kind, needs=None):
+            def train(name, script, kind, needs=None, n=None):
                 out = os.path.join(runs, f"{name}-{dataset}-s{seed}")
                 command = [sys.executable, *script]
+                if needs == "stage1_init":
+                    needs = refined
                 if needs:
                     command.append(os.path.join(runs, f"{needs}-{dataset}-s{seed}", "checkpoint.pt"))
-                n = iterations[kind]
+                n = n or args.budgets.get(name, iterations[kind])
                 command += [*world, "--dataset", path, "--seed", str(seed), "--iterations", str(n),
                             "--eval-every", str(max(1, n // eval_divisor)),
                             "--eval-episodes", str(eval_episodes), "--mlp-input", args.mlp_input,
@@ -155,6 +188,8 @@ def build_jobs(args: Args) -> list[Job]:
                                 os.path.join(out, "results.json"),
                                 [f"data-{dataset}"] + ([f"{needs}-{dataset}-s{seed}"] if needs else [])))
             train("hhim_init", ["hhim.py"], "init")
+            if refined != "stage1_init":
+                train(refined, *stage1_init[1:], n=args.refine_from)
             for row in table_rows(args.world):
                 train(*ROWS[row])
     return jobs
@@ -215,7 +250,8 @@ def not_reusable(job: Job, mlp_input: str = "relative",
     """Why a finished job's file must not be reused (None: it may): the dataset's `meta` names
     another world or records other physics than the world's now (only `meta` is read: a full
     load_dataset is slow), the run's checkpoint.pt does not load (checkpoints.load_checkpoint:
-    another world, other physics, unreadable), or the run was trained with another --mlp-input."""
+    another world, other physics, unreadable), the run was trained with another --mlp-input, or
+    for another number of iterations than the job's."""
     if job.done_file.endswith(".npz"):
         try:
             with np.load(job.done_file) as data:
@@ -236,6 +272,12 @@ def not_reusable(job: Job, mlp_input: str = "relative",
                 return f"{path}: trained with --mlp-input {form}, this table has {mlp_input}"
     except ValueError as error:
         return str(error)
+    results = load_results(job.done_file)[0]
+    if results and "--iterations" in job.command:
+        ran, wanted = results["curve"][-1]["iteration"], int(
+            job.command[job.command.index("--iterations") + 1])
+        if ran != wanted:
+            return f"{job.done_file}: a run of {ran} iterations, this job has {wanted}"
     return None
 
 
@@ -292,13 +334,14 @@ def mean_se(values) -> tuple[float, float]:
     return float(values.mean()), float(se)
 
 
-def aggregate(runs_dir: str, protocol: str = PROTOCOLS[0]) -> dict:
+def aggregate(runs_dir: str, protocol: str = PROTOCOLS[0], names: dict | None = None) -> dict:
     """{(row, dataset): {"best"|"last": {setting: (mean, se)}, "seeds": n, "by_seed": {seed:
     that run's figures}, "curves": [...]}}
-    under evaluation `protocol`; a curve is [{"iteration": i, setting: success}, ...]. A run
-    whose results.json load_results refuses is left out (write_report names it)."""
+    under evaluation `protocol`; a curve is [{"iteration": i, setting: success}, ...]. `names`
+    {row: run name}: the rows (default: ROWS). A run whose results.json load_results refuses is
+    left out (write_report names it)."""
     table = {}
-    for row, (name, *_rest) in ROWS.items():
+    for row, name in (names or {row: name for row, (name, *_rest) in ROWS.items()}).items():
         for dataset in DATASETS:
             prefix, by_seed = f"{name}-{dataset}-s", {}
             for folder in sorted(os.listdir(runs_dir)) if os.path.isdir(runs_dir) else []:
@@ -356,6 +399,45 @@ def verdicts(table, rows=tuple(ROWS)) -> list[str]:
     lines += [compare(table, "HORIBLe-VRN", b, "mediocre", s)
               for b in ("Stage 1, w init", "HBCQ") if b in rows for s in SETTINGS]
     return lines
+
+
+BUDGET_CANDIDATES, BUDGET_RISE = (10000, 20000, 40000), 0.02  # budget_rule
+
+
+def budget_rule(curves: list, setting: str = "setting_1", candidates: tuple = BUDGET_CANDIDATES,
+                rise: float = BUDGET_RISE) -> int | None:
+    """A row's budget from its seeds' learning curves ([{"iteration": i, setting: success}, ...]
+    each): the smallest N of `candidates` after which the mean success rises by less than `rise`,
+    or by less than 2 standard errors, up to the last candidate (the difference of the last
+    candidate's and N's success, seed by seed). None while a curve lacks a candidate."""
+    at = [{point["iteration"]: point[setting] for point in curve} for curve in curves]
+    if not at or any(n not in seed for seed in at for n in candidates):
+        return None
+    for n in candidates:
+        mean, se = mean_se([seed[candidates[-1]] - seed[n] for seed in at])
+        if mean < rise or mean < 2 * se:
+            return n
+
+
+def budget_section(table, protocol: str = PROTOCOLS[0]) -> list[str]:
+    """The budget table of the rows whose curves reach every candidate: N by budget_rule on
+    setting 1, and the curve's last two points (mean +- standard error over seeds)."""
+    lines = []
+    for (row, dataset), entry in table.items():
+        n = budget_rule(entry["curves"])
+        if n is not None:
+            last_two = sorted({p["iteration"] for p in entry["curves"][0]})[-2:]
+            points = [mean_se([p["setting_1"] for curve in entry["curves"] for p in curve
+                               if p["iteration"] == i]) for i in last_two]
+            lines.append(f"| {row} | {dataset} | {n} | " + " | ".join(
+                f"{i}: {m:.3f} +- {se:.3f}" for i, (m, se) in zip(last_two, points)) + " |\n")
+    if not lines:
+        return []
+    return [f"\n## Budgets ({protocol}, setting 1)\n\nEach row's budget N: the smallest of "
+            f"{', '.join(map(str, BUDGET_CANDIDATES))} after which the mean setting-1 success rises "
+            f"by less than {BUDGET_RISE}, or by less than 2 standard errors, up to "
+            f"{BUDGET_CANDIDATES[-1]} (`budget_rule`); the curve's last two points.\n\n"
+            "| row | dataset | N | second to last | last |\n|---|---|---|---|---|\n", *lines]
 
 
 FAR = 0.15  # a row this far from the paper in most of its columns gets a row ablation
@@ -539,7 +621,11 @@ def write_report(args: Args, seconds: float) -> str:
             f"its argmax and TD3+BC's actor is deterministic under both.\n"]
     for protocol in PROTOCOLS:
         text += protocol_section(tables[protocol], paper, protocol, table_rows(args.world))
-        text += refinement_section(tables[protocol], protocol)
+        starts = (tables[protocol] if refined_run(args) == "stage1_init"
+                  else {**tables[protocol], **aggregate(runs, protocol,
+                                                        {"Stage 1, w init": refined_run(args)})})
+        text += refinement_section(starts, protocol)
+    text += budget_section(table)
     text += option_recovery_section(table, table_rows(args.world))
     others = ", ".join(f"`table1_{p}.png`, `curves_{p}.png` ({p})" for p in PROTOCOLS[1:])
     text.append(f"\nPlots: `table1.png` and `curves.png` ({PROTOCOLS[0]}: best policies, success "
@@ -556,7 +642,9 @@ def write_report(args: Args, seconds: float) -> str:
 def plot(table, paper, results_dir, suffix: str = "", protocol: str = PROTOCOLS[0],
          rows: tuple = tuple(ROWS)) -> None:
     """table1.png (the best policies of `rows`, beside the paper's where `paper` is given) and
-    curves.png, with `suffix` before the extension."""
+    curves.png (each row's mean over seeds with a band of +- one standard error; on setting 1 a
+    dotted line at the budget that budget_rule chooses, where the curves reach its candidates),
+    with `suffix` before the extension."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -579,12 +667,16 @@ def plot(table, paper, results_dir, suffix: str = "", protocol: str = PROTOCOLS[
     fig.savefig(os.path.join(results_dir, f"table1{suffix}.png"), dpi=100)
     fig, axes = plt.subplots(2, 3, figsize=(15, 8), sharey=True)
     for (row, dataset), entry in table.items():
-        d = DATASETS.index(dataset)
+        d, curves, budget = DATASETS.index(dataset), entry["curves"], budget_rule(entry["curves"])
+        steps = [p["iteration"] for p in curves[0]]
         for s, setting in enumerate(SETTINGS):
-            curves = entry["curves"]
-            steps = [p["iteration"] for p in curves[0]]
-            values = np.mean([[p[setting] for p in c[:len(steps)]] for c in curves], axis=0)
-            axes[d, s].plot(steps, values, marker="o", label=row)
+            values = np.array([[p[setting] for p in c[:len(steps)]] for c in curves])
+            mean = values.mean(axis=0)
+            se = values.std(axis=0, ddof=1) / np.sqrt(len(values)) if len(values) > 1 else 0 * mean
+            line, = axes[d, s].plot(steps, mean, marker="o", label=row)
+            axes[d, s].fill_between(steps, mean - se, mean + se, color=line.get_color(), alpha=0.2)
+            if budget is not None and s == 0:  # the budget chosen on setting 1 (budget_rule)
+                axes[d, s].axvline(budget, color=line.get_color(), ls=":", lw=1)
             axes[d, s].set_title(f"{dataset}, setting {s + 1} ({protocol})")
     axes[0, 0].legend(fontsize=7)
     axes[1, 1].set_xlabel("iteration")
@@ -608,6 +700,11 @@ def main(args: Args) -> None:
     start = time.time()
     if args.preset is None and not args.table_only:
         list_presets()
+    names = [name for name, *_ in ROWS.values()] + ["hhim_init"]
+    unknown = [name for name in args.budgets if name not in names]
+    if unknown or any(n < 1 for n in args.budgets.values()):
+        cli.exit_with_error(f"--budgets {' '.join(f'{k} {v}' for k, v in args.budgets.items())}: "
+                            f"a run name of {', '.join(names)} and iterations >= 1 each")
     if args.results is None:
         args.results = os.path.join("results",
                                     *([] if args.world == worlds.DEFAULT_WORLD else [args.world]),

@@ -93,16 +93,16 @@ def test_mean_and_standard_error_against_a_hand_computation():
     assert reproduce.mean_se([0.4]) == (0.4, 0.0)
 
 
-def _fake_run(runs, name, dataset, seed, best, last, **extra):
+def _fake_run(runs, name, dataset, seed, best, last, iteration=10, **extra):
     """A finished run's results.json: `best` and `last` under the sampled protocol, half of
-    them under the mean protocol; `extra`: more of its fields."""
+    them under the mean protocol, one evaluation at `iteration`; `extra`: more of its fields."""
     folder = runs / f"{name}-{dataset}-s{seed}"
     folder.mkdir(parents=True)
     settings = ("setting_1", "setting_2", "setting_3")
     halved = {"sampled": 1.0, "mean": 0.5}
     protocols = {p: {"best": {s: v * f for s, v in zip(settings, best)},
                      "last": {s: v * f for s, v in zip(settings, last)}} for p, f in halved.items()}
-    curve = [{"iteration": 10, **{p: protocols[p]["last"] for p in halved}}]
+    curve = [{"iteration": iteration, **{p: protocols[p]["last"] for p in halved}}]
     json.dump({**protocols, "curve": curve, "wall_time_s": 60.0, **extra},
               open(folder / "results.json", "w"))
 
@@ -217,10 +217,10 @@ def test_tiny_end_to_end_run(tmp_path, capsys):
     (data_dir / "mediocre.npz").write_bytes((data_dir / "optimal.npz").read_bytes())
     results = tmp_path / "results"
     for name in ["hhim_init"] + [name for name, _, _, _ in reproduce.ROWS.values()]:
-        _fake_run(results / "runs", name, "mediocre", 0, [0.25] * 3, [0.25] * 3)
+        _fake_run(results / "runs", name, "mediocre", 0, [0.25] * 3, [0.25] * 3, iteration=4)
     for name, _, kind, _ in reproduce.ROWS.values():
         if kind == "flat":
-            _fake_run(results / "runs", name, "optimal", 0, [0.5] * 3, [0.5] * 3)
+            _fake_run(results / "runs", name, "optimal", 0, [0.5] * 3, [0.5] * 3, iteration=4)
     command = ["reproduce.py", "--preset", "smoke", "--results", str(results), "--data-dir",
                str(data_dir), "--workers", "2", "--extra=--batch-size 8 --eval-layouts 1"]
     result = run_script(*command, timeout=600)
@@ -412,3 +412,75 @@ def test_without_a_preset_the_presets_are_listed_and_nothing_runs(tmp_path, caps
     for name, (seeds, iterations, _, _) in reproduce.PRESETS.items():
         assert f"--preset {name:<6} {seeds} seed" in err and reproduce.PRESET_TIMES[name] in err
     assert os.listdir(tmp_path) == []
+
+
+def _curve(values, start=5000, every=5000):
+    return [{"iteration": start + every * i, **{s: v for s in reproduce.SETTINGS}}
+            for i, v in enumerate(values)]
+
+
+def test_the_budget_rule_against_hand_made_curves():
+    flat_after_10k = [_curve([0.5, 0.8, 0.81, 0.8, 0.81, 0.8, 0.82, 0.81])] * 3
+    assert reproduce.budget_rule(flat_after_10k) == 10000  # rises by 0.01 from 10000 on
+    rising = [_curve([0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8])] * 3  # no spread: 2 SE = 0
+    assert reproduce.budget_rule(rising) == 40000
+    # from 20000 to 40000: +0.03 on average, seeds +0.07, +0.00, +0.02: SE 0.021 > 0.03 / 2
+    noisy = [_curve([0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.4 + rise]) for rise in (0.07, 0.0, 0.02)]
+    assert reproduce.budget_rule(noisy) == 20000
+    assert reproduce.budget_rule([_curve([0.5] * 4)]) is None  # the curve ends at 20000
+
+
+def test_the_curves_preset_refines_stage_1_w_init_at_its_budget():
+    args = reproduce.Args(preset="curves", results="R", data_dir="D", refine_from=20000,
+                          budgets={"td3_bc": 80000})
+    jobs = {job.name: job for job in reproduce.build_jobs(args)}
+    assert len(jobs) == 2 + 3 * 2 * (2 + len(reproduce.ROWS))  # + the init and the refined run
+
+    def option(job, flag):
+        return job.command[job.command.index(flag) + 1]
+    assert option(jobs["stage1_init-optimal-s2"], "--iterations") == "40000"
+    assert option(jobs["stage1_init-optimal-s2"], "--eval-every") == "5000"
+    refined = jobs["stage1_init_n20000-mediocre-s1"]
+    assert option(refined, "--iterations") == "20000" and option(refined, "--eval-every") == "2500"
+    assert refined.needs == ["data-mediocre", "hhim_init-mediocre-s1"]
+    for name in ("horible_vrn", "hbcq"):
+        job = jobs[f"{name}-mediocre-s1"]
+        assert job.needs == ["data-mediocre", "stage1_init_n20000-mediocre-s1"]
+        assert option(job, "--stage1") == os.path.join("R", "runs",
+                                                        "stage1_init_n20000-mediocre-s1",
+                                                        "checkpoint.pt")
+    assert option(jobs["td3_bc-optimal-s0"], "--iterations") == "80000"
+    same = reproduce.Args(preset="curves", results="R", data_dir="D", refine_from=40000)
+    assert not any("_n" in job.name for job in reproduce.build_jobs(same))
+
+
+def test_a_finished_run_of_another_budget_is_not_reused(tmp_path, capsys):
+    _fake_run(tmp_path / "runs", "bc", "optimal", 0, [0.5] * 3, [0.5] * 3, iteration=10000)
+    done = str(tmp_path / "runs" / "bc-optimal-s0" / "results.json")
+    job = reproduce.Job("bc-optimal-s0", ["bc.py", "--iterations", "40000"], done)
+    assert reproduce.not_reusable(job) == f"{done}: a run of 10000 iterations, this job has 40000"
+    assert reproduce.not_reusable(reproduce.Job("bc-optimal-s0", ["bc.py", "--iterations",
+                                                                  "10000"], done)) is None
+    with pytest.raises(SystemExit) as exit_info:
+        reproduce.main(reproduce.Args(preset="paper", budgets={"orl": 5}, results=str(tmp_path)))
+    assert exit_info.value.code == 2 and "--budgets orl 5: a run name of bc, " in \
+        capsys.readouterr().err
+
+
+def test_the_budget_table_lists_the_rows_whose_curves_reach_40000(tmp_path):
+    runs = tmp_path / "runs"
+    for seed in range(3):
+        folder = runs / f"td3_bc-optimal-s{seed}"
+        folder.mkdir(parents=True)
+        curve = [{"iteration": 5000 * (i + 1), "sampled": rates, "mean": rates}
+                 for i, rates in enumerate({s: v for s in reproduce.SETTINGS}
+                                           for v in (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8))]
+        best = {s: 0.8 for s in reproduce.SETTINGS}
+        json.dump({p: {"best": best, "last": best} for p in ("sampled", "mean")}
+                  | {"curve": curve, "wall_time_s": 1.0}, open(folder / "results.json", "w"))
+    _fake_run(runs, "bc", "optimal", 0, [0.5] * 3, [0.5] * 3)  # one evaluation: no budget
+    section = "".join(reproduce.budget_section(reproduce.aggregate(str(runs))))
+    assert "| ORL | optimal | 40000 | 35000: 0.700 +- 0.000 | 40000: 0.800 +- 0.000 |" in section
+    assert "| BC |" not in section
+    report = reproduce.write_report(reproduce.Args(results=str(tmp_path), table_only=True), 0.0)
+    assert "## Budgets (sampled, setting 1)" in report and (tmp_path / "curves.png").exists()
