@@ -74,8 +74,10 @@ def _join_docstring_lines() -> None:
     joins a docstring's lines before it dedents them, and starts a new line wherever a line does
     not begin with a letter, so every indented line of a docstring would break the text there."""
     import inspect
-
-    from tyro import _strings
+    try:
+        from tyro import _strings  # private: without it, --help keeps the docstrings' breaks
+    except ImportError:
+        return
 
     def paragraphs(text: str) -> str:
         blocks = inspect.cleandoc(text).split("\n\n")

@@ -232,3 +232,11 @@ def test_an_option_that_would_do_nothing_is_refused(capsys):
         "--vrn-residual changes the VRN of --arch vrn; --arch mlp has none")
     assert _refused(lambda: td3_bc.main(cli.parse(td3_bc.Args, ["--checkpoint", "x.pt"])),
                     capsys) == "--checkpoint is what --eval-only evaluates; a training run takes none"
+
+
+def test_a_docstrings_indented_lines_join_into_one_paragraph_in_help():
+    from tyro import _strings
+    cli.parse(cli.Range, [])  # any dataclass: parse installs the joining
+    assert _strings.remove_single_line_breaks(
+        "the first line\n    (the second) line\n\n    a new paragraph") == (
+        "the first line (the second) line\n\na new paragraph")
