@@ -4,6 +4,7 @@ run folders, and a table with nothing to tabulate; each a one-line error with ex
 import dataclasses
 import os
 import sys
+import types
 import typing
 
 import pytest
@@ -50,8 +51,12 @@ def _refused(call, capsys) -> str:
 @pytest.mark.parametrize("module", MODULES, ids=lambda m: m.__name__)
 def test_every_numeric_argument_has_a_range(module):
     hints = typing.get_type_hints(module.Args)  # Annotated[X, ...] -> X
-    numeric = {f.name for f in dataclasses.fields(module.Args)
-               if {int, float} & set(typing.get_args(hints[f.name]) or [hints[f.name]])}
+
+    def is_numeric(hint) -> bool:  # int, float, or either | None
+        if typing.get_origin(hint) in (typing.Union, types.UnionType):
+            return bool({int, float} & set(typing.get_args(hint)))
+        return hint in (int, float)
+    numeric = {f.name for f in dataclasses.fields(module.Args) if is_numeric(hints[f.name])}
     if module is td3_bc:  # an int, a float, and an Annotated float | None are all found
         assert {"iterations", "alpha", "gamma"} <= numeric
     assert numeric == set(getattr(module.Args, "RANGES", {})), module.__name__
