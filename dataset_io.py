@@ -63,10 +63,15 @@ def save_dataset(path: str, data: dict) -> None:
             os.remove(tmp)
 
 
-def _read_npz(path: str) -> dict:
-    """The arrays of an .npz dataset, unvalidated; a problem raises ValueError (without path)."""
+def _read_npz(path: str, world: World) -> dict:
+    """The arrays of an .npz dataset of `world`, unvalidated; a problem raises ValueError (without
+    path); a missing file's names the command that makes one."""
     if not os.path.isfile(path):
-        raise ValueError("no such file")
+        quality = "mediocre" if "mediocre" in os.path.basename(path) else "optimal"
+        world_option = "" if world.name == POINTMAZENAV.name else f" --world {world.name}"
+        raise ValueError("no such file" + ("" if os.path.exists(path) else
+                                           f"; python collect_data.py{world_option} --quality "
+                                           f"{quality} --out {path} makes one"))
     try:
         with np.load(path, allow_pickle=False) as archive:
             return {key: archive[key] for key in archive.files}
@@ -81,14 +86,9 @@ def load_dataset(path: str, world: World = POINTMAZENAV) -> dict:
     def fail(problem: str):
         raise ValueError(f"{path}: {problem}")
 
-    if not path.startswith(MINARI_PREFIX) and not os.path.exists(path):
-        quality = "mediocre" if "mediocre" in os.path.basename(path) else "optimal"
-        world_option = "" if world.name == POINTMAZENAV.name else f" --world {world.name}"
-        fail(f"no such file; python collect_data.py{world_option} --quality {quality} "
-             f"--out {path} makes one")
     try:
         data = (read_minari(path[len(MINARI_PREFIX):]) if path.startswith(MINARI_PREFIX)
-                else _read_npz(path))
+                else _read_npz(path, world))
     except ValueError as error:
         fail(str(error))
     missing = [k for k in (*DATASET_SCHEMA, "meta") if k not in data]
