@@ -87,7 +87,8 @@ PRESETS = {
 # what each preset costs on a 2-core CPU, two jobs at a time (docs/benchmarks.md)
 PRESET_TIMES = {"quick": "10-30 min, datasets collected included",
                 "paper": "about 20 h (40.7 h of job time)",
-                "smoke": "minutes, most of them collecting the datasets (a check that everything runs)",
+                "smoke": "minutes, most of them collecting the datasets (a check that everything "
+                         "runs)",
                 "curves": "several days (4 times the paper preset's iterations, 3 seeds)"}
 
 
@@ -341,15 +342,13 @@ def aggregate(runs_dir: str, protocol: str = PROTOCOLS[0], names: dict | None = 
     {row: run name}: the rows (default: ROWS). A run whose results.json load_results refuses is
     left out (write_report names it)."""
     table = {}
+    finished = {os.path.basename(os.path.dirname(path)): results
+                for path, results, _ in run_results(runs_dir) if results is not None}
     for row, name in (names or {row: name for row, (name, *_rest) in ROWS.items()}).items():
         for dataset in DATASETS:
-            prefix, by_seed = f"{name}-{dataset}-s", {}
-            for folder in sorted(os.listdir(runs_dir)) if os.path.isdir(runs_dir) else []:
-                path = os.path.join(runs_dir, folder, "results.json")
-                if folder.startswith(prefix) and os.path.exists(path):
-                    results = load_results(path)[0]
-                    if results is not None:
-                        by_seed[folder[len(prefix):]] = results
+            prefix = f"{name}-{dataset}-s"
+            by_seed = {folder[len(prefix):]: results for folder, results in finished.items()
+                       if folder.startswith(prefix)}
             if by_seed:
                 results = list(by_seed.values())
                 table[row, dataset] = {
@@ -434,8 +433,8 @@ def budget_section(table, protocol: str = PROTOCOLS[0]) -> list[str]:
     if not lines:
         return []
     return [f"\n## Budgets ({protocol}, setting 1)\n\nEach row's budget N: the smallest of "
-            f"{', '.join(map(str, BUDGET_CANDIDATES))} after which the mean setting-1 success rises "
-            f"by less than {BUDGET_RISE}, or by less than 2 standard errors, up to "
+            f"{', '.join(map(str, BUDGET_CANDIDATES))} after which the mean setting-1 success "
+            f"rises by less than {BUDGET_RISE}, or by less than 2 standard errors, up to "
             f"{BUDGET_CANDIDATES[-1]} (`budget_rule`); the curve's last two points.\n\n"
             "| row | dataset | N | second to last | last |\n|---|---|---|---|---|\n", *lines]
 
@@ -601,10 +600,11 @@ def write_report(args: Args, seconds: float) -> str:
     paper_cells = "; [the paper's value]" if own_world else ""
     earlier = sum("settings_revision" not in results for _, results, _ in finished if results)
     if own_world and earlier:
-        paper_cells += (f". {earlier} of the runs predate setting 2 as the paper defines it (setting "
-                        f"1's pairs and their swaps): their setting-2 figures are of the earlier "
-                        f"setting 2, every pair of setting 1's start and goal tiles but setting 1's "
-                        f"own (benchmarks/setting2.py re-evaluates their best policies)")
+        paper_cells += (f". {earlier} of the runs predate setting 2 as the paper defines it "
+                        f"(setting 1's pairs and their swaps): their setting-2 figures are of the "
+                        f"earlier setting 2, every pair of setting 1's start and goal tiles but "
+                        f"setting 1's own (benchmarks/setting2.py re-evaluates their best "
+                        f"policies)")
     invocation = "" if args.table_only else (f"this invocation: {seconds / 60:.1f} min on "
                                              f"{os.cpu_count()} CPU cores, no GPU used; ")
     text = [f"# {title}\n\nCommand: {command}; {'/'.join(map(str, seeds))} "
@@ -619,11 +619,12 @@ def write_report(args: Args, seconds: float) -> str:
             f"each with its own best policy: \"sampled\" (the headline), the Gaussian policies' "
             f"actions sampled from the learned Gaussian; \"mean\", their means. The HL acts by "
             f"its argmax and TD3+BC's actor is deterministic under both.\n"]
+    refined = refined_run(args)
     for protocol in PROTOCOLS:
         text += protocol_section(tables[protocol], paper, protocol, table_rows(args.world))
-        starts = (tables[protocol] if refined_run(args) == "stage1_init"
-                  else {**tables[protocol], **aggregate(runs, protocol,
-                                                        {"Stage 1, w init": refined_run(args)})})
+        starts = (tables[protocol] if refined == "stage1_init"
+                  else {**tables[protocol],
+                        **aggregate(runs, protocol, {"Stage 1, w init": refined})})
         text += refinement_section(starts, protocol)
     text += budget_section(table)
     text += option_recovery_section(table, table_rows(args.world))

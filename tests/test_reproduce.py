@@ -394,11 +394,10 @@ def test_a_run_whose_results_json_is_damaged_is_named_and_left_out_of_the_table(
     assert reproduce.load_results(str(tmp_path / "part.json")) == (None, "lacks wall_time_s, mean")
     report = reproduce.write_report(reproduce.Args(results=str(tmp_path), table_only=True), 0.0)
     err = capsys.readouterr().err
-    assert err.splitlines() == [f"damaged: {cut} does not parse (JSONDecodeError: "
-                                f"{err.splitlines()[0].split('JSONDecodeError: ')[1]}",
-                                f"damaged: {keyless} lacks a figure (KeyError: 'mean'); left out "
-                                "of the table"]
-    assert err.splitlines()[0].endswith("; left out of the table")
+    first, second = err.splitlines()  # one line each, nothing else
+    assert first.startswith(f"damaged: {cut} does not parse (JSONDecodeError: ")
+    assert first.endswith("; left out of the table")
+    assert second == f"damaged: {keyless} lacks a figure (KeyError: 'mean'); left out of the table"
     assert reproduce.aggregate(str(runs))["BC", "optimal"]["seeds"] == 1
     assert "1 seed per row" in report and "this invocation" not in report
 
