@@ -97,13 +97,20 @@ def reevaluate(args: Args, record: dict, record_path: str) -> None:
             bar.update()
 
 
+def reevaluated(table: dict, row: str, dataset: str, record: dict) -> list[str]:
+    """The run names of `row` and `dataset` in `table` when `record` holds every one of them
+    (else none)."""
+    names = [f"{reproduce.ROWS[row][0]}-{dataset}-s{seed}"
+             for seed in table.get((row, dataset), {}).get("by_seed", {})]
+    return names if all(name in record for name in names) else []
+
+
 def replaced(table: dict, record: dict) -> dict:
     """Table 1 (reproduce.aggregate, headline protocol) with every best policy's setting 2 the
     re-evaluated one, for the rows and datasets whose every seed was re-evaluated."""
     table = {key: {**entry, "best": dict(entry["best"])} for key, entry in table.items()}
     for (row, dataset), entry in table.items():
-        names = [f"{reproduce.ROWS[row][0]}-{dataset}-s{seed}" for seed in entry["by_seed"]]
-        if all(name in record for name in names):
+        if names := reevaluated(table, row, dataset, record):
             entry["best"]["setting_2"] = reproduce.mean_se(
                 [record[name]["after"]["setting_2"] for name in names])
     return table
@@ -127,9 +134,8 @@ def report(args: Args, record: dict) -> str:
     for row in reproduce.ROWS:
         cells = []
         for d, dataset in enumerate(reproduce.DATASETS):
-            names = [f"{reproduce.ROWS[row][0]}-{dataset}-s{seed}"
-                     for seed in table.get((row, dataset), {}).get("by_seed", {})]
-            if not names or not all(name in record for name in names):
+            names = reevaluated(table, row, dataset, record)
+            if not names:
                 cells += ["-", "-", "-"]
                 continue
             (b, bse), (a, ase) = (t[row, dataset]["best"]["setting_2"] for t in (table, after))
