@@ -192,10 +192,8 @@ def suboptimal(policy: evaluation.HierarchicalPolicy, hl_epsilon: float, ll_nois
     def choose_options(z_input: np.ndarray) -> np.ndarray:
         options = np.array(policy.choose_options(z_input), dtype=np.int64)
         rows = np.flatnonzero(hl_rng.random(len(options)) < hl_epsilon)
-        free = ~networks.readout(networks.walls_of(z_input[rows]))  # (rows, 4) non-wall options
-        keys = np.where(free, hl_rng.random(free.shape), -1.0)  # uniform among the free ones
-        some = free.any(axis=1)
-        options[rows[some]] = keys.argmax(axis=1)[some]
+        random, some = networks.random_free_options(z_input[rows], hl_rng)
+        options[rows[some]] = random[some]
         return options
 
     def low_level(features: np.ndarray, noise: np.ndarray | None) -> np.ndarray:

@@ -198,6 +198,14 @@ def readout(value_map):
     return value_map[:, list(rows), list(cols)]
 
 
+def random_free_options(z_input: np.ndarray, rng: np.random.Generator):
+    """For each row of z^I (array), a uniformly random option among those whose neighbour tile is
+    free (0 where all four are walls), and whether any is free: (B,) options, (B,) bool."""
+    free = ~readout(walls_of(z_input))
+    keys = np.where(free, rng.random(free.shape), -1.0)
+    return keys.argmax(axis=1), free.any(axis=1)
+
+
 class BCVRN(Network):
     """BC-VRN (Sect. 5.3): the VRN trunk, its features flattened into a fully-connected head as
     wide as the LL MLP, a linear output of the Gaussian's means and log standard deviations.

@@ -335,8 +335,7 @@ class Collector:
         """Epsilon-greedy argmax of the VRN's Q at z^I (Alg. 1's segment starts); the random
         choice is uniform over the free neighbours (the masking VRN's argmax is always free)."""
         z = common.vrn_input(self.states[rows], self.goal_maps.maps, self.map_rows[rows])
-        allowed = ~networks.readout(networks.walls_of(z))
-        options = np.where(allowed, self.rng.random((len(rows), common.NUM_OPTIONS)), -1).argmax(1)
+        options = networks.random_free_options(z, self.rng)[0]
         greedy = self.rng.random(len(rows)) >= self.epsilon()
         if greedy.any():
             with torch.no_grad():

@@ -265,3 +265,16 @@ def test_bad_suboptimality_values_are_one_line_errors(capsys, tmp_path, argv, me
     status, error = main_exit(capsys, "collect_data.py", *argv, "--out", tmp_path / "x.npz")
     assert status == 2 and error == f"error: {message}\n"
     assert not (tmp_path / "x.npz").exists()
+
+
+def test_random_free_options_are_uniform_over_the_free_neighbours():
+    import networks
+    z = np.zeros((3000, 1, common.CROP, common.CROP), dtype=np.float32)  # channel 0: walls
+    rows, cols = zip(*networks.READOUT)
+    z[:1000, 0, rows[0], cols[0]] = z[:1000, 0, rows[1], cols[1]] = 1.0  # North, East walled
+    z[2000:, 0, list(rows), list(cols)] = 1.0  # all four walled
+    options, some = networks.random_free_options(z, np.random.default_rng(0))
+    assert some.tolist() == [True] * 2000 + [False] * 1000
+    assert set(options[:1000]) == {2, 3} and abs((options[:1000] == 2).mean() - 0.5) < 0.05
+    assert np.bincount(options[1000:2000], minlength=4).min() > 200  # all four, about 250 each
+    assert (options[2000:] == 0).all()
