@@ -60,6 +60,7 @@ ROWS = {
     "Stage 1, w init": ("stage1_init", ["horible_stage1.py", "--init"], "hierarchical", "hhim_init"),
     "HORIBLe-VRN": ("horible_vrn", ["horible_stage2.py", "--stage1"], "refinement", "stage1_init"),
     "HBCQ": ("hbcq", ["hbcq.py", "--stage1"], "refinement", "stage1_init"),
+    "IQL": ("iql", ["iql.py"], "flat", None),  # beyond the paper: no paper value, no fidelity
 }
 # the rows run in a world other than PointMazeNav-v0: the flat rows, HHIM, and HORIBLe-VRN with
 # the stage 1 it refines
@@ -86,7 +87,7 @@ PRESETS = {
 }
 # what each preset costs on a 2-core CPU, two jobs at a time (docs/benchmarks.md)
 PRESET_TIMES = {"quick": "10-30 min, datasets collected included",
-                "paper": "about 20 h (40.7 h of job time)",
+                "paper": "about 20 h (40.7 h of job time), and the IQL row's 20 runs",
                 "smoke": "minutes, most of them collecting the datasets (a check that everything "
                          "runs)",
                 "curves": "several days (4 times the paper preset's iterations, 3 seeds)"}
@@ -132,7 +133,11 @@ class Args:
     """extra arguments for every training job, one string (e.g. --extra="--batch-size 32")"""
     budgets: dict[str, int] = field(default_factory=dict)
     """iterations of a row other than the preset's, by run name (bc, bc_vrn, td3_bc, hhim,
-    stage1, stage1_init, horible_vrn, hbcq, hhim_init), e.g. --budgets td3_bc 40000 hbcq 20000"""
+    stage1, stage1_init, horible_vrn, hbcq, iql, hhim_init), e.g. --budgets td3_bc 40000 hbcq
+    20000"""
+    rows: list[str] = field(default_factory=list)
+    """run only these rows, by run name (as --budgets), with the runs they need: stage 2 and HBCQ
+    the stage 1 w init run they refine, that run its HHIM init (default: every row)"""
     refine_from: Annotated[int | None, cli.unset("INT")] = None
     """iterations of the stage 1 w init run whose final checkpoint stage 2 and HBCQ refine (Alg.
     2, l. 12); default: the stage 1 w init row's own run. Another count makes it a job of its
@@ -171,6 +176,11 @@ def build_jobs(args: Args) -> list[Job]:
                                     dataset, "--out", path], path)
             for dataset, path in paths.items()]
     stage1_init, refined = ROWS["Stage 1, w init"], refined_run(args)
+    wanted = set(args.rows or [ROWS[row][0] for row in table_rows(args.world)])
+    if wanted & {"horible_vrn", "hbcq"}:
+        wanted.add(refined)
+    if wanted & {"stage1_init", refined}:
+        wanted.add("hhim_init")
     for seed in range(seeds):
         for dataset, path in paths.items():
             def train(name, script, kind, needs=None, n=None):
@@ -188,11 +198,13 @@ def build_jobs(args: Args) -> list[Job]:
                 jobs.append(Job(f"{name}-{dataset}-s{seed}", command,
                                 os.path.join(out, "results.json"),
                                 [f"data-{dataset}"] + ([f"{needs}-{dataset}-s{seed}"] if needs else [])))
-            train("hhim_init", ["hhim.py"], "init")
-            if refined != "stage1_init":
+            if "hhim_init" in wanted:
+                train("hhim_init", ["hhim.py"], "init")
+            if refined != "stage1_init" and refined in wanted:
                 train(refined, *stage1_init[1:], n=args.refine_from)
             for row in table_rows(args.world):
-                train(*ROWS[row])
+                if ROWS[row][0] in wanted:
+                    train(*ROWS[row])
     return jobs
 
 
@@ -450,11 +462,11 @@ def fidelity(table, paper) -> dict:
     (None where the row has no runs), and the rows more than FAR from the paper in most of the
     columns they have."""
     same_order = []
-    signed = {row: [None] * (len(DATASETS) * len(SETTINGS)) for row in ROWS}
+    signed = {row: [None] * (len(DATASETS) * len(SETTINGS)) for row in ROWS if row in paper}
     for d, dataset in enumerate(DATASETS):
         for s, setting in enumerate(SETTINGS):
             column = {row: (table[row, dataset]["best"][setting][0], paper[row][3 * d + s][0])
-                      for row in ROWS if (row, dataset) in table}
+                      for row in signed if (row, dataset) in table}
             for row, (ours, theirs) in column.items():
                 signed[row][3 * d + s] = ours - theirs
             for (ours_a, paper_a), (ours_b, paper_b) in itertools.combinations(column.values(), 2):
@@ -488,11 +500,15 @@ def protocol_section(table, paper, protocol: str, rows: tuple = tuple(ROWS)) -> 
                     ours = table.get((row, dataset))
                     mine = (f"{ours[kind][setting][0]:.3f} +- {ours[kind][setting][1]:.3f}"
                             if ours else "-")
-                    if kind == "best" and paper:
+                    if kind == "best" and paper and row in paper:
                         pm, ps = paper[row][3 * d + s]
                         mine += f" [{pm:.3f} +- {ps:.3f}]"
                     cells.append(mine)
             text.append(f"| {row} | " + " | ".join(cells) + " |\n")
+        beyond = [row for row in rows if paper and row not in paper]
+        if kind == "best" and beyond:
+            text.append(f"\nBeyond the paper (no paper value, not in the fidelity figures): "
+                        f"{', '.join(beyond)}.\n")
     if paper:
         figures = fidelity(table, paper)
         text.append(f"\n### Fidelity to the paper ({protocol}, best policies' means)\n\n"
@@ -507,7 +523,7 @@ def protocol_section(table, paper, protocol: str, rows: tuple = tuple(ROWS)) -> 
                     f"{', '.join(figures['far_rows']) or 'none'}\n\n"
                     f"Ours minus the paper's, settings 1 / 2 / 3:\n\n"
                     f"| row | optimal | mediocre |\n|---|---|---|\n")
-        for row in rows:
+        for row in (row for row in rows if row in figures["signed"]):
             values = [f"{v:+.2f}" if v is not None else "-" for v in figures["signed"][row]]
             text.append(f"| {row} | {' / '.join(values[:3])} | {' / '.join(values[3:])} |\n")
     text.append(f"\n### Hypotheses ({protocol}, best policies; 'holds' = difference > 2 "
@@ -658,8 +674,8 @@ def plot(table, paper, results_dir, suffix: str = "", protocol: str = PROTOCOLS[
             x = np.arange(len(rows))
             ax.bar(x - 0.2, [m for m, _ in ours], 0.4, yerr=[e for _, e in ours], label="this run")
             if paper:
-                ax.bar(x + 0.2, [paper[r][3 * d + s][0] for r in rows], 0.4, alpha=0.5,
-                       label="paper")
+                ax.bar(x + 0.2, [paper[r][3 * d + s][0] if r in paper else np.nan for r in rows],
+                       0.4, alpha=0.5, label="paper")
             ax.set_xticks(x, rows, rotation=45, ha="right", fontsize=8)
             ax.set_title(f"{dataset}, setting {s + 1}")
     fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="upper center", ncol=2)
@@ -706,6 +722,10 @@ def main(args: Args) -> None:
     if unknown or any(n < 1 for n in args.budgets.values()):
         cli.exit_with_error(f"--budgets {' '.join(f'{k} {v}' for k, v in args.budgets.items())}: "
                             f"a run name of {', '.join(names)} and iterations >= 1 each")
+    rows = [ROWS[row][0] for row in table_rows(args.world)]
+    if unknown := [name for name in args.rows if name not in rows]:
+        cli.exit_with_error(f"--rows {' '.join(unknown)}: not a row of this world; the rows are "
+                            f"{', '.join(rows)}")
     if args.results is None:
         args.results = os.path.join("results",
                                     *([] if args.world == worlds.DEFAULT_WORLD else [args.world]),

@@ -131,7 +131,7 @@ def report(args: Args, record: dict) -> str:
              f"paper's value]; the change, after minus before paired by seed ('*': more than 2 "
              f"standard errors from 0).\n\n| row | optimal, before | optimal, after | change | "
              f"mediocre, before | mediocre, after | change |\n|---|---|---|---|---|---|---|\n"]
-    for row in reproduce.ROWS:
+    for row in (row for row in reproduce.ROWS if row in paper):  # beyond the paper: none
         cells = []
         for d, dataset in enumerate(reproduce.DATASETS):
             names = reevaluated(table, row, dataset, record)

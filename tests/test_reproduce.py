@@ -225,13 +225,15 @@ def test_tiny_end_to_end_run(tmp_path, capsys):
                str(data_dir), "--workers", "2", "--extra=--batch-size 8 --eval-layouts 1"]
     result = run_script(*command, timeout=600)
     assert result.returncode == 0, result.stderr[-2000:]
-    assert "20 jobs, 14 already done, 6 to run" in result.stdout
+    assert "22 jobs, 16 already done, 6 to run" in result.stdout
     assert "FAILED" not in result.stdout and "did not finish" not in result.stdout
     table, recovery = (results / "table1.md").read_text().split("## Stage 1's option recovery")
     for row in reproduce.ROWS:
         assert f"| {row} | " in table and f"| {row} | - " not in table
-        # best and last policies, and the deviations from the paper, of both protocols
-        assert table.count(f"| {row} | ") == 6
+        # best and last policies, and the deviations from the paper (IQL: none), of both
+        # protocols
+        assert table.count(f"| {row} | ") == (4 if row == "IQL" else 6)
+    assert "Beyond the paper (no paper value, not in the fidelity figures): IQL." in table
     for row in reproduce.ROWS:  # the mediocre columns: the finished runs' 0.25
         best = next(line for line in table.splitlines() if line.startswith(f"| {row} | "))
         assert best.split(" | ")[4].startswith("0.250"), best
@@ -241,14 +243,14 @@ def test_tiny_end_to_end_run(tmp_path, capsys):
     assert (results / "table1.png").exists() and (results / "curves.png").exists()
     capsys.readouterr()
     reproduce.main(cli.parse(reproduce.Args, command[1:]))  # resumes: nothing left to run
-    assert "20 jobs, 20 already done, 0 to run" in capsys.readouterr().out
+    assert "22 jobs, 22 already done, 0 to run" in capsys.readouterr().out
     cut = results / "runs" / "bc-mediocre-s0" / "results.json"  # a bad copy, a full disk
     half = cut.read_text()[:100]
     cut.write_text(half)
     reproduce.main(cli.parse(reproduce.Args, command[1:]))  # that job alone runs again
     out = capsys.readouterr().out
     assert f"damaged: {cut} does not parse (JSONDecodeError" in out
-    assert "20 jobs, 19 already done, 1 to run" in out and "finished bc-mediocre-s0" in out
+    assert "22 jobs, 21 already done, 1 to run" in out and "finished bc-mediocre-s0" in out
     assert reproduce.load_results(str(cut))[1] is None
     assert (cut.parent / "results.json.damaged").read_text() == half
 
@@ -266,11 +268,12 @@ def test_best_policy_is_one_evaluation_chosen_on_setting_1_ties_to_the_later():
 
 def test_fidelity_figures_against_a_hand_made_table():
     """Two rows, one column differing: hand-counted cells, deviation and orderings."""
-    rows = list(reproduce.ROWS)
+    rows = [row for row in reproduce.ROWS if row != "IQL"]  # IQL: beyond the paper
     paper = {row: [(0.5, 0.0)] * 6 for row in rows}
     paper["BC"] = [(0.9, 0.0), (0.5, 0.0), (0.52, 0.0), (0.2, 0.0), (0.2, 0.0), (0.2, 0.0)]
     ours = {("BC", "optimal"): [0.85, 0.7, 0.1], ("BC VRN", "optimal"): [0.6, 0.5, 0.5],
-            ("BC", "mediocre"): [0.2, 0.2, 0.5], ("BC VRN", "mediocre"): [0.5, 0.5, 0.5]}
+            ("BC", "mediocre"): [0.2, 0.2, 0.5], ("BC VRN", "mediocre"): [0.5, 0.5, 0.5],
+            ("IQL", "optimal"): [0.0, 0.0, 0.0]}  # no paper value: counts nowhere
     table = {key: {"best": {s: (v, 0.0) for s, v in zip(reproduce.SETTINGS, values)}}
              for key, values in ours.items()}
     figures = reproduce.fidelity(table, paper)
@@ -281,7 +284,7 @@ def test_fidelity_figures_against_a_hand_made_table():
     # ours 0.2 < 0.5 twice, 0.5 = 0.5 a tie); optimal 2 and 3 gaps are 0 and 0.02
     assert figures["pairs"] == 4 and figures["orderings"] == pytest.approx(3 / 4)
     assert figures["signed"]["BC"] == pytest.approx([-0.05, 0.2, -0.42, 0.0, 0.0, 0.3])
-    assert figures["signed"]["HHIM"] == [None] * 6
+    assert figures["signed"]["HHIM"] == [None] * 6 and "IQL" not in figures["signed"]
     assert figures["far_rows"] == []  # BC is more than 0.15 off in 3 of its 6 columns: not most
     table["BC", "mediocre"]["best"]["setting_1"] = (0.0, 0.0)  # now 4 of 6
     assert reproduce.fidelity(table, paper)["far_rows"] == ["BC"]
@@ -483,3 +486,23 @@ def test_the_budget_table_lists_the_rows_whose_curves_reach_40000(tmp_path):
     assert "| BC |" not in section
     report = reproduce.write_report(reproduce.Args(results=str(tmp_path), table_only=True), 0.0)
     assert "## Budgets (sampled, setting 1)" in report and (tmp_path / "curves.png").exists()
+
+
+def test_rows_runs_those_rows_with_the_runs_they_need(capsys):
+    jobs = reproduce.build_jobs(reproduce.Args(preset="curves", results="R", data_dir="D",
+                                               rows=["td3_bc", "iql"]))
+    assert [job.name for job in jobs[:6]] == [
+        "data-optimal", "data-mediocre", "td3_bc-optimal-s0", "iql-optimal-s0",
+        "td3_bc-mediocre-s0", "iql-mediocre-s0"]
+    assert len(jobs) == 2 + 3 * 2 * 2
+    jobs = reproduce.build_jobs(reproduce.Args(preset="curves", results="R", data_dir="D",
+                                               rows=["hbcq"], refine_from=20000))
+    assert {job.name.rsplit("-", 2)[0] for job in jobs[2:]} == {
+        "hhim_init", "stage1_init_n20000", "hbcq"}  # not stage 1 w init's own 40000
+    jobs = reproduce.build_jobs(reproduce.Args(preset="quick", results="R", data_dir="D",
+                                               rows=["stage1_init"]))
+    assert [job.name for job in jobs[2:4]] == ["hhim_init-optimal-s0", "stage1_init-optimal-s0"]
+    with pytest.raises(SystemExit):
+        reproduce.main(reproduce.Args(preset="quick", results="R", rows=["td3bc"]))
+    assert "--rows td3bc: not a row of this world; the rows are bc, bc_vrn, td3_bc" in (
+        capsys.readouterr().err)
