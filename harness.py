@@ -22,10 +22,10 @@ import torch
 from checkpoints import load_checkpoint_or_exit, policy_from_entry, save_checkpoint
 from cli import (AT_LEAST_1, NON_NEGATIVE, POSITIVE, UNIT, UNIT_OPEN_LOW, Range, check_writable,
                  exit_with_error, unset)
-from common import NUM_DATA_LAYOUTS
+from common import NUM_DATA_LAYOUTS, HLData, hl_transitions
 from dataset_io import MINARI_PREFIX, load_dataset_or_exit
 from evaluation import PROTOCOLS, Policy, eval_seed, evaluate_settings
-from networks import BCQ_THRESHOLD, VALUE_SCALE
+from networks import BCQ_THRESHOLD, VALUE_SCALE, bcq_constraint_shares, device_of
 from env_pointmaze import SETTINGS_REVISION
 from worlds import DEFAULT_WORLD, POINTMAZENAV, World, WorldName, get_world
 
@@ -103,7 +103,8 @@ class BCQArgs(VRNArgs):
     tau: float = 0.005
     """Polyak rate of the target network, every step (Alg. 2, l. 17)"""
     threshold: float = BCQ_THRESHOLD
-    """tau_BCQ of Eq. (11): o is allowed where omega(o | z) / max omega >= this"""
+    """tau_BCQ of Eq. (11): o is allowed where omega(o | z) / max omega >= this (0: every o, Q's
+    own argmax)"""
     kappa: float = VALUE_SCALE
     """kappa of the Huber loss l_kappa of Eq. (13): quadratic for TD errors below it, linear
     above; the VRN's value unit (returns are -1 per step), calibrated on the held-out fit of Q
@@ -160,6 +161,19 @@ def eval_only(args: TrainArgs, algorithms) -> None:
     print(json.dumps({"checkpoint": args.checkpoint, "success_rate": rates}))
 
 
+CONSTRAINT_STATES = 4000  # segment starts on which stage 2 and HBCQ measure their constraint
+
+
+def bcq_constraint(q, imitation, segments: HLData, threshold: float) -> dict:
+    """networks.bcq_constraint_shares of Q and the imitation model at the start states of
+    CONSTRAINT_STATES segments (all, if fewer) drawn with a fixed seed, for results.json."""
+    index = np.random.default_rng(0).permutation(len(segments))[:CONSTRAINT_STATES]
+    z = hl_transitions(segments, index, device_of(q))[0]
+    with torch.no_grad():
+        return {"states": len(index), "threshold": threshold,
+                **bcq_constraint_shares(q.scores(z), imitation.scores(z), threshold)}
+
+
 def tensorboard_writer(folder: str):
     """A TensorBoard SummaryWriter logging into `folder`, or None when tensorboard is missing."""
     try:
@@ -208,6 +222,7 @@ class Run:
         self.out = run_folder(algorithm, args)
         self.opened, self.writer = False, None
         self.curve: list = []
+        self.last_logged: dict = {}  # each logged scalar's last value, kept in results.json
 
     def _open(self) -> None:
         """Make the run folder and its TensorBoard writer, once; the event files of a run that
@@ -223,6 +238,8 @@ class Run:
 
     def log(self, iteration: int, scalars: dict) -> None:
         self._open()
+        self.last_logged.update({tag: float(value) for tag, value in scalars.items()
+                                 if not tag.startswith("eval_")})
         if self.writer is not None:
             for tag, value in scalars.items():
                 self.writer.add_scalar(tag, value, iteration)
@@ -262,7 +279,8 @@ class Run:
                    "world": self.world.name, "mlp_input": self.args.mlp_input,
                    **({"settings_revision": SETTINGS_REVISION} if self.world is POINTMAZENAV
                       else {}), **protocols, "curve": self.curve,
-                   "wall_time_s": round(time.time() - self.start, 1), **extra}
+                   "wall_time_s": round(time.time() - self.start, 1),
+                   "last_logged": self.last_logged, **extra}
         tmp = os.path.join(self.out, "results.json.tmp")
         with open(tmp, "w") as f:
             json.dump(results, f, indent=2)

@@ -86,7 +86,8 @@ def main(args: Args) -> None:
         if iteration % args.eval_every == 0 or iteration == args.iterations:
             run.evaluate(iteration,
                          checkpoints.hierarchical_entry(q, ll, imitation, args.threshold))
-    run.finish(checkpoints.hierarchical_entry(q, ll, imitation, args.threshold))
+    run.finish(checkpoints.hierarchical_entry(q, ll, imitation, args.threshold),
+               bcq_constraint=harness.bcq_constraint(q, imitation, segments, args.threshold))
 
 
 if __name__ == "__main__":

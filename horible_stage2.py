@@ -84,7 +84,8 @@ def main(args: Args) -> None:
         if iteration % args.eval_every == 0 or iteration == args.iterations:
             # the policy of Eq. (10)-(11)
             run.evaluate(iteration, checkpoints.hierarchical_entry(q, ll, omega, args.threshold))
-    run.finish(checkpoints.hierarchical_entry(q, ll, omega, args.threshold))  # Alg. 2, l. 19-20
+    run.finish(checkpoints.hierarchical_entry(q, ll, omega, args.threshold),
+               bcq_constraint=harness.bcq_constraint(q, omega, segments, args.threshold))  # Alg. 2, l. 19-20
 
 
 if __name__ == "__main__":

@@ -296,14 +296,30 @@ BCQ_THRESHOLD = 0.3  # tau_BCQ
 
 
 def bcq_allowed(imitation_logits: torch.Tensor, threshold: float = BCQ_THRESHOLD) -> torch.Tensor:
-    """Eq. (11): o is allowed where omega(o | z) / max_o' omega(o' | z) >= tau_BCQ."""
+    """Eq. (11): o is allowed where omega(o | z) / max_o' omega(o' | z) >= tau_BCQ (every o at
+    tau_BCQ = 0: Q's own argmax)."""
     log_probs = torch.log_softmax(imitation_logits, dim=-1)
-    return log_probs - log_probs.max(dim=-1, keepdim=True).values >= np.log(threshold)
+    return (log_probs - log_probs.max(dim=-1, keepdim=True).values
+            >= (np.log(threshold) if threshold > 0 else -np.inf))
 
 
 def constrained_argmax(q_values: torch.Tensor, allowed: torch.Tensor) -> torch.Tensor:
     """Eq. (10), (14): the allowed action with the largest Q."""
     return q_values.masked_fill(~allowed, -1e9).argmax(dim=-1)
+
+
+def bcq_constraint_shares(q_values: torch.Tensor, imitation_logits: torch.Tensor,
+                          threshold: float = BCQ_THRESHOLD) -> dict:
+    """How far Eq. (11) lets Q overrule the imitation model over states (N, O each): the shares
+    of states whose allowed set holds 1, 2, 3 or more options, and the share whose constrained
+    argmax of Q (Eq. 10) is not the imitation model's argmax."""
+    allowed = bcq_allowed(imitation_logits, threshold)
+    counts = allowed.sum(dim=-1)
+    overrules = constrained_argmax(q_values, allowed) != imitation_logits.argmax(dim=-1)
+    return {"allowed_1": (counts == 1).float().mean().item(),
+            "allowed_2": (counts == 2).float().mean().item(),
+            "allowed_3_or_more": (counts >= 3).float().mean().item(),
+            "overrules_imitation": overrules.float().mean().item()}
 
 
 def bcq_target(q_next_online: torch.Tensor, q_next_target: torch.Tensor,

@@ -102,7 +102,7 @@ def _check_run(out, algorithm, evaluations):
             assert set(results[protocol][key]) == {"setting_1", "setting_2", "setting_3"}
             assert all(0.0 <= v <= 1.0 for v in results[protocol][key].values())
         best = checkpoints.load_checkpoint(os.path.join(out, f"best_{protocol}.pt"))
-        assert best["iteration"] == results[protocol]["best_iteration"] in (15, 30)
+        assert best["iteration"] == results[protocol]["best_iteration"] in evaluations
     policy = checkpoints.load_policy(os.path.join(out, "checkpoint.pt"))
     episodes = evaluation.evaluation_episodes(3, 1, seed=0)[:2]
     outcome = evaluation.evaluate(policy, episodes, seed=0)
@@ -113,13 +113,13 @@ def _check_run(out, algorithm, evaluations):
 @pytest.mark.parametrize("script, extra, algorithm", [
     ("bc.py", ["--arch", "mlp"], "bc"),  # two evaluations: the best may be either
     ("bc.py", ["--arch", "vrn", "--eval-every", "30"], "bc_vrn"),
-    ("td3_bc.py", ["--eval-every", "30"], "td3_bc"),
+    ("td3_bc.py", ["--iterations", "200", "--eval-every", "200"], "td3_bc"),  # logs at 100, 200
 ])
 def test_script_trains_saves_and_reloads(tiny_dataset, tmp_path, script, extra, algorithm,
                                         capsys):
     out = str(tmp_path / algorithm)
     run_main(script, "--dataset", tiny_dataset, *TINY, *extra, "--out", out)
-    policy = _check_run(out, algorithm, [15, 30] if algorithm == "bc" else [30])
+    policy = _check_run(out, algorithm, {"bc": [15, 30], "bc_vrn": [30], "td3_bc": [200]}[algorithm])
     if algorithm == "td3_bc":  # normalisation statistics travel in the checkpoint
         data = dataset_io.load_dataset(tiny_dataset)
         features = common.ll_features(data["observations"], data["goals"],
@@ -142,6 +142,9 @@ def test_script_trains_saves_and_reloads(tiny_dataset, tmp_path, script, extra, 
     if algorithm == "td3_bc":  # a deterministic actor acts alike under both protocols
         assert results["curve"] and all(point["sampled"] == point["mean"]
                                         for point in results["curve"])
+        # the last logged scalars (iteration 200), the critic's mean Q among them
+        assert set(results["last_logged"]) == {"losses/critic", "losses/actor", "charts/q_mean"}
+        assert all(np.isfinite(v) for v in results["last_logged"].values())
 
 
 def test_wrong_or_corrupted_checkpoint_is_a_one_line_error(tmp_path):

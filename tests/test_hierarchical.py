@@ -206,6 +206,12 @@ def test_bcq_mask_and_target_on_a_hand_made_q_table():
     assert allowed.tolist() == [[True, True, False, True], [True] * 4, [False, False, False, True]]
     online = torch.tensor([[1.0, 5.0, 9.0, 2.0], [1.0, 5.0, 9.0, 2.0], [7.0, 8.0, 9.0, -3.0]])
     assert networks.constrained_argmax(online, allowed).tolist() == [1, 2, 3]
+    # allowed sets of 3, 4 and 1 options; the imitation argmaxes 0, 0 (a tie: the first), 3
+    assert networks.bcq_constraint_shares(online, imitation, 0.3) == pytest.approx(
+        {"allowed_1": 1 / 3, "allowed_2": 0.0, "allowed_3_or_more": 2 / 3,
+         "overrules_imitation": 2 / 3})
+    assert networks.bcq_constraint_shares(online, imitation, 0.0) == pytest.approx(  # no constraint
+        {"allowed_1": 0.0, "allowed_2": 0.0, "allowed_3_or_more": 1.0, "overrules_imitation": 1.0})
     target = torch.tensor([[10.0, 20.0, 30.0, 40.0]] * 3)
     rewards = torch.tensor([-3.0, -2.0, -1.0])
     discounts = torch.tensor([0.9, 0.8, 0.7])
@@ -285,6 +291,12 @@ def test_checkpoint_and_results(runs, algorithm):
     for protocol in evaluation.PROTOCOLS:
         assert set(results[protocol]["best"]) == set(results[protocol]["last"]) == \
             {"setting_1", "setting_2", "setting_3"}
+    if algorithm in ("horible_vrn", "hbcq"):  # how far the constraint let Q overrule
+        shares = results["bcq_constraint"]
+        assert shares["threshold"] == networks.BCQ_THRESHOLD and shares["states"] > 0
+        assert shares["allowed_1"] + shares["allowed_2"] + shares["allowed_3_or_more"] == (
+            pytest.approx(1.0))
+        assert 0.0 <= shares["overrules_imitation"] <= 1.0
 
 
 def test_stage1_init_starts_from_hhim_and_reports_option_recovery(runs):

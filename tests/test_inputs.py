@@ -30,12 +30,13 @@ from conftest import ROOT, run_script
 sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
 import bench  # noqa: E402
 import collector_premise  # noqa: E402
+import levers  # noqa: E402
 import q_fit  # noqa: E402
 import row_ablations  # noqa: E402
 
 MODULES = [bc, td3_bc, iql, hhim, horible_stage1, horible_stage2, hbcq, collect_data, plot_options,
            reproduce, export_minari, bench, train_collector, select_collectors, row_ablations,
-           collector_premise, q_fit]
+           collector_premise, q_fit, levers]
 
 
 def _refused(call, capsys) -> str:
