@@ -16,6 +16,9 @@ protocol, the headline ("sampled") first, each with its fidelity figures and ver
 the rows whose curves reach 40000 iterations, the budget that `budget_rule` chooses on them.
 `--world pointmaze-large` (or medium, umaze) makes the same table in a Gymnasium-Robotics PointMaze
 world, on datasets collected there, for the rows of WORLD_ROWS and without the paper's values.
+`--preset ladder` (or `--datasets NAME ...`) runs the rows on the data-quality ladder, the datasets
+of LADDER (the optimal collector with HL or LL noise, and the mediocre one), and writes ladder.md
+and ladder.png (best policies against each dataset's own success rate) instead of table1.md.
 
     python reproduce.py                           # lists the presets with their times, runs none
     python reproduce.py --preset quick            # all rows, 1 seed, short runs (10-30 min, 2 cores)
@@ -25,6 +28,7 @@ world, on datasets collected there, for the rows of WORLD_ROWS and without the p
     python reproduce.py --preset paper --budgets td3_bc 40000 # a row's own iterations
     python reproduce.py --table-only              # rebuild the tables and plots from finished runs
     python reproduce.py --world pointmaze-large --preset quick --seeds 3   # the PointMaze table
+    python reproduce.py --preset ladder           # 5 rows, 6 datasets, 3 seeds (about 12 h)
 """
 
 from __future__ import annotations
@@ -48,7 +52,20 @@ import worlds
 from evaluation import PROTOCOLS
 
 ROOT = os.path.dirname(os.path.abspath(__file__))
-DATASETS = ("optimal", "mediocre")
+DATASETS = ("optimal", "mediocre")  # Table 1's
+# the data-quality ladder: dataset name -> its collect_data.py arguments (DATA_DIR/NAME.npz)
+LADDER = {
+    "optimal": ["--quality", "optimal"],
+    "optimal-hl0.1": ["--quality", "optimal", "--hl-epsilon", "0.1", "--eval-episodes", "0"],
+    "optimal-hl0.25": ["--quality", "optimal", "--hl-epsilon", "0.25", "--eval-episodes", "0"],
+    "optimal-hl0.5": ["--quality", "optimal", "--hl-epsilon", "0.5", "--eval-episodes", "0"],
+    "optimal-ll1.0625": ["--quality", "optimal", "--ll-noise", "1.0625", "--eval-episodes", "0"],
+    "mediocre": ["--quality", "mediocre"],
+}
+# the ladder datasets that ladder.png draws apart from its line through the HL-noise datasets,
+# each with its marker
+LADDER_MARKERS = {"optimal-ll1.0625": "s", "mediocre": "^"}
+LADDER_ROWS = ("bc_vrn", "stage1_init", "horible_vrn", "hbcq", "iql")  # the ladder preset's
 SETTINGS = ("setting_1", "setting_2", "setting_3")
 # Table 1 row -> (run name, script and its own arguments, iteration key, the run it needs)
 ROWS = {
@@ -85,28 +102,33 @@ PRESETS = {
     "curves": (3, {"flat": 40000, "hierarchical": 40000, "init": 2500, "refinement": 40000}, 8,
                10),
 }
+PRESETS["ladder"] = (3, *PRESETS["paper"][1:])  # the LADDER datasets at the paper's iterations
 # what each preset costs on a 2-core CPU, two jobs at a time (docs/benchmarks.md)
 PRESET_TIMES = {"quick": "10-30 min, datasets collected included",
                 "paper": "about 20 h (40.7 h of job time), and the IQL row's 20 runs",
                 "smoke": "minutes, most of them collecting the datasets (a check that everything "
                          "runs)",
-                "curves": "several days (4 times the paper preset's iterations, 3 seeds)"}
+                "curves": "several days (4 times the paper preset's iterations, 3 seeds)",
+                "ladder": "about 12 h, about 1 day of job time (an estimate: 6 datasets x 3 seeds "
+                          "x 6 jobs at the paper preset's ~13 min average)"}
 
 
 @dataclass
 class Args:
     RANGES: ClassVar[dict] = {"seeds": cli.AT_LEAST_1, "workers": cli.AT_LEAST_1,
                               "refine_from": cli.AT_LEAST_1}
-    preset: Annotated[Literal["quick", "paper", "smoke", "curves"] | None,
-                      cli.unset("{quick,paper,smoke,curves}")] = None
+    preset: Annotated[Literal["quick", "paper", "smoke", "curves", "ladder"] | None,
+                      cli.unset("{quick,paper,smoke,curves,ladder}")] = None
     """quick: 1 seed, short runs (1000 iterations flat, 750 hierarchical), one evaluation at the end
     with 5 episodes per layout (10-30 min on 2 cores); paper: 10 seeds, 10000 iterations for every
     row (the paper's N_iter for BC, BC VRN, HHIM and stage 1; the paper gives none for TD3+BC,
     stage 2 and HBCQ) and 2500 for the HHIM initialisation of stage 1 w init (about 20 h); smoke:
     4 iterations (a check that everything runs, used by the tests); curves: 3 seeds, 40000
     iterations, an evaluation every 5000, the learning curves that choose each row's budget
-    (budget_rule). Required unless --table-only (which then reads the paper preset's folder):
-    without it, the presets are listed"""
+    (budget_rule); ladder: the data-quality ladder, 3 seeds of the paper preset's runs of BC VRN,
+    stage 1 w init, HORIBLe-VRN, HBCQ and IQL on every LADDER dataset (about 12 h), reported in
+    ladder.md and ladder.png. Required unless --table-only (which then reads the paper preset's
+    folder): without it, the presets are listed"""
     seeds: Annotated[int | None, cli.unset("INT")] = None
     """override the preset's number of seeds"""
     world: worlds.WorldName = worlds.DEFAULT_WORLD
@@ -114,12 +136,17 @@ class Args:
     paper's), or a Gymnasium-Robotics PointMaze maze (BC, BC VRN, TD3+BC, HHIM, stage 1 w init
     and HORIBLe-VRN; no paper values)"""
     results: Annotated[str | None, cli.unset("PATH")] = None
-    """results folder: runs/ (one folder per job), table1.md, plots (default: results for the
-    paper preset, results/quick for quick, results/smoke for smoke, so presets never mix; under
-    results/WORLD in another world)"""
+    """results folder: runs/ (one folder per job), table1.md (ladder.md), plots (default: results
+    for the paper preset, results/PRESET for another, so presets never mix; under results/WORLD
+    in another world)"""
     data_dir: str = "."
-    """where the datasets are (collected there when missing): optimal.npz and mediocre.npz, or
-    WORLD-optimal.npz and WORLD-mediocre.npz in another world"""
+    """where the datasets are (collected there when missing): NAME.npz for each of --datasets,
+    or WORLD-optimal.npz and WORLD-mediocre.npz in another world"""
+    datasets: Annotated[list[str], cli.unset("[NAME [NAME ...]]")] = field(default_factory=list)
+    """run and report on these datasets: optimal, optimal-hl0.1, optimal-hl0.25, optimal-hl0.5
+    (the optimal collector with that --hl-epsilon), optimal-ll1.0625 (with that --ll-noise),
+    mediocre (default: optimal and mediocre; with --preset ladder, all six). Other than optimal
+    and mediocre, the report is ladder.md and ladder.png, not table1.md; PointMazeNav-v0 only"""
     workers: int = max(1, len(os.sched_getaffinity(0)))
     """jobs run in parallel on this machine, each with torch limited to one thread"""
     dask: Annotated[str | None, cli.unset("ADDRESS")] = None
@@ -135,9 +162,10 @@ class Args:
     """iterations of a row other than the preset's, by run name (bc, bc_vrn, td3_bc, hhim,
     stage1, stage1_init, horible_vrn, hbcq, iql, hhim_init), e.g. --budgets td3_bc 40000 hbcq
     20000"""
-    rows: list[str] = field(default_factory=list)
+    rows: Annotated[list[str], cli.unset("[NAME [NAME ...]]")] = field(default_factory=list)
     """run only these rows, by run name (as --budgets), with the runs they need: stage 2 and HBCQ
-    the stage 1 w init run they refine, that run its HHIM init (default: every row)"""
+    the stage 1 w init run they refine, that run its HHIM init (default: every row; with --preset
+    ladder, bc_vrn stage1_init horible_vrn hbcq iql)"""
     refine_from: Annotated[int | None, cli.unset("INT")] = None
     """iterations of the stage 1 w init run whose final checkpoint stage 2 and HBCQ refine (Alg.
     2, l. 12); default: the stage 1 w init row's own run. Another count makes it a job of its
@@ -161,22 +189,50 @@ def refined_run(args: Args) -> str:
             else f"stage1_init_n{args.refine_from}")
 
 
+def chosen_datasets(args: Args) -> tuple:
+    """The datasets that the jobs run on and the report shows, in LADDER's order: --datasets,
+    else every LADDER dataset for the ladder preset, else Table 1's."""
+    if args.datasets:
+        return tuple(name for name in LADDER if name in args.datasets)
+    return tuple(LADDER) if args.preset == "ladder" else DATASETS
+
+
+def chosen_runs(args: Args) -> list[str]:
+    """The run names of the rows that run (without the runs they need): --rows, else
+    LADDER_ROWS for the ladder preset, else every row of the world."""
+    if args.rows:
+        return args.rows
+    return list(LADDER_ROWS) if args.preset == "ladder" else [ROWS[row][0]
+                                                              for row in table_rows(args.world)]
+
+
+def dataset_paths(args: Args) -> dict[str, str]:
+    """{dataset: its .npz in --data-dir} of chosen_datasets (WORLD-NAME.npz in another world)."""
+    prefix = "" if args.world == worlds.DEFAULT_WORLD else f"{args.world}-"
+    return {dataset: os.path.join(args.data_dir, f"{prefix}{dataset}.npz")
+            for dataset in chosen_datasets(args)}
+
+
+def is_ladder_report(args: Args) -> bool:
+    """Whether the report is ladder.md and ladder.png (the ladder preset, or datasets other than
+    Table 1's two) instead of table1.md and its plots."""
+    return args.preset == "ladder" or chosen_datasets(args) != DATASETS
+
+
 def build_jobs(args: Args) -> list[Job]:
     """The job graph: datasets, then seed by seed and dataset by dataset the HHIM init (2500
     iterations), the stage 1 w init run of --refine-from when it is one of its own, and every
-    row; a row runs the preset's iterations of its kind, or its --budgets."""
+    chosen row; a row runs the preset's iterations of its kind, or its --budgets."""
     seeds, iterations, eval_divisor, eval_episodes = PRESETS[args.preset]
     seeds = args.seeds or seeds
     runs = os.path.join(args.results, "runs")
-    own_world = args.world == worlds.DEFAULT_WORLD
-    prefix = "" if own_world else f"{args.world}-"
-    paths = {dataset: os.path.join(args.data_dir, f"{prefix}{dataset}.npz") for dataset in DATASETS}
-    world = [] if own_world else ["--world", args.world]
-    jobs = [Job(f"data-{dataset}", [sys.executable, "collect_data.py", *world, "--quality",
-                                    dataset, "--out", path], path)
+    paths = dataset_paths(args)
+    world = [] if args.world == worlds.DEFAULT_WORLD else ["--world", args.world]
+    jobs = [Job(f"data-{dataset}", [sys.executable, "collect_data.py", *world, *LADDER[dataset],
+                                    "--out", path], path)
             for dataset, path in paths.items()]
     stage1_init, refined = ROWS["Stage 1, w init"], refined_run(args)
-    wanted = set(args.rows or [ROWS[row][0] for row in table_rows(args.world)])
+    wanted = set(chosen_runs(args))
     if wanted & {"horible_vrn", "hbcq"}:
         wanted.add(refined)
     if wanted & {"stage1_init", refined}:
@@ -258,6 +314,22 @@ def run_results(runs_dir: str) -> list[tuple[str, dict | None, str | None]]:
     return [(path, *load_results(path)) for path in paths if os.path.exists(path)]
 
 
+def read_meta(path: str) -> dict:
+    """The `meta` JSON of the dataset at `path` ({} when it has none), its arrays unread (a full
+    load_dataset is slow); np.load's and json's errors pass through."""
+    with np.load(path) as data:
+        return json.loads(str(data["meta"])) if "meta" in data else {}
+
+
+def dataset_success(path: str) -> float | None:
+    """The success rate of the episodes of the dataset at `path` (its meta's "success_rate",
+    which collect_data.py records); None when it is missing, unreadable or records none."""
+    try:
+        return read_meta(path).get("success_rate")
+    except Exception:  # missing (FileNotFoundError) or damaged: np.load raises many kinds
+        return None
+
+
 def not_reusable(job: Job, mlp_input: str = "relative",
                  world: worlds.World = worlds.POINTMAZENAV) -> str | None:
     """Why a finished job's file must not be reused (None: it may): the dataset's `meta` names
@@ -267,8 +339,7 @@ def not_reusable(job: Job, mlp_input: str = "relative",
     for another number of iterations than the job's."""
     if job.done_file.endswith(".npz"):
         try:
-            with np.load(job.done_file) as data:
-                meta = json.loads(str(data["meta"])) if "meta" in data else {}
+            meta = read_meta(job.done_file)
         except Exception as error:  # np.load raises many kinds for a damaged file
             return f"{job.done_file}: not a readable dataset ({type(error).__name__}: {error})"
         recorded = meta.get("world", worlds.DEFAULT_WORLD)
@@ -347,17 +418,18 @@ def mean_se(values) -> tuple[float, float]:
     return float(values.mean()), float(se)
 
 
-def aggregate(runs_dir: str, protocol: str = PROTOCOLS[0], names: dict | None = None) -> dict:
+def aggregate(runs_dir: str, protocol: str = PROTOCOLS[0], names: dict | None = None,
+              datasets: tuple = DATASETS) -> dict:
     """{(row, dataset): {"best"|"last": {setting: (mean, se)}, "seeds": n, "by_seed": {seed:
     that run's figures}, "curves": [...]}}
-    under evaluation `protocol`; a curve is [{"iteration": i, setting: success}, ...]. `names`
-    {row: run name}: the rows (default: ROWS). A run whose results.json load_results refuses is
-    left out (write_report names it)."""
+    under evaluation `protocol`, for each of `datasets`; a curve is [{"iteration": i, setting:
+    success}, ...]. `names` {row: run name}: the rows (default: ROWS). A run whose results.json
+    load_results refuses is left out (write_report names it)."""
     table = {}
     finished = {os.path.basename(os.path.dirname(path)): results
                 for path, results, _ in run_results(runs_dir) if results is not None}
     for row, name in (names or {row: name for row, (name, *_rest) in ROWS.items()}).items():
-        for dataset in DATASETS:
+        for dataset in datasets:
             prefix = f"{name}-{dataset}-s"
             by_seed = {folder[len(prefix):]: results for folder, results in finished.items()
                        if folder.startswith(prefix)}
@@ -533,18 +605,20 @@ def protocol_section(table, paper, protocol: str, rows: tuple = tuple(ROWS)) -> 
     return text
 
 
-def refinement_section(table, protocol: str = PROTOCOLS[0]) -> list[str]:
+def refinement_section(table, protocol: str = PROTOCOLS[0],
+                       datasets: tuple = DATASETS) -> list[str]:
     """Stage 2 against the stage 1 w init run whose final checkpoint it refines (Alg. 2, l.
-    12-20), paired by seed: HORIBLe-VRN's last and best policies minus that run's last policy,
-    that run's best minus its last (what choosing the best of its evaluations adds), and the two
-    best policies (H.3's comparison, paired); mean +- standard error of the per-seed differences."""
+    12-20), paired by seed, on each of `datasets`: HORIBLe-VRN's last and best policies minus that
+    run's last policy, that run's best minus its last (what choosing the best of its evaluations
+    adds), and the two best policies (H.3's comparison, paired); mean +- standard error of the
+    per-seed differences."""
     differences = (  # (label, (run, policy) minus (run, policy)); run 0 refines run 1
         ("HORIBLe-VRN last - stage 1 w init last (its start)", (0, "last"), (1, "last")),
         ("HORIBLe-VRN best - stage 1 w init last", (0, "best"), (1, "last")),
         ("stage 1 w init best - stage 1 w init last", (1, "best"), (1, "last")),
         ("HORIBLe-VRN best - stage 1 w init best", (0, "best"), (1, "best")))
     lines = []
-    for dataset in DATASETS:
+    for dataset in datasets:
         refined, start = (table.get((row, dataset), {}).get("by_seed", {})
                           for row in ("HORIBLe-VRN", "Stage 1, w init"))
         pairs = [(refined[seed], start[seed]) for seed in sorted(refined) if seed in start]
@@ -592,23 +666,50 @@ def option_recovery_section(table, rows: tuple = tuple(ROWS)) -> list[str]:
 
 
 def write_report(args: Args, seconds: float) -> str:
+    """The report of the finished runs in RESULTS/runs, written there: table1.md and its plots,
+    or ladder.md and ladder.png (is_ladder_report); returns the markdown."""
     runs = os.path.join(args.results, "runs")
     finished = run_results(runs)
     for path, _, problem in finished:
         if problem:
             print(f"damaged: {path} {problem}; left out of the table", file=sys.stderr)
-    tables = {protocol: aggregate(runs, protocol) for protocol in PROTOCOLS}
+    datasets = chosen_datasets(args)
+    tables = {protocol: aggregate(runs, protocol, datasets=datasets) for protocol in PROTOCOLS}
     table = tables[PROTOCOLS[0]]
+    refined = refined_run(args)
+    starts = {protocol: tables[protocol] if refined == "stage1_init"  # what stage 2 refines
+              else {**tables[protocol],
+                    **aggregate(runs, protocol, {"Stage 1, w init": refined}, datasets)}
+              for protocol in PROTOCOLS}
     own_world = args.world == worlds.DEFAULT_WORLD
-    paper = json.load(open(os.path.join(ROOT, "paper_table1.json")))["rows"] if own_world else None
     seeds = sorted({v["seeds"] for v in table.values()}) or [0]
     world = "" if own_world else f" --world {args.world}"
     command = (f"`python reproduce.py{world}" + (f" --preset {args.preset}" if args.preset else "")
                + (f" --seeds {args.seeds}" if args.seeds else "")
+               + (f" --datasets {' '.join(args.datasets)}" if args.datasets else "")
                + (f" --mlp-input {args.mlp_input}" if args.mlp_input != "relative" else "") + "`"
                + (" (the tables rebuilt from its finished runs by --table-only)"
                   if args.table_only else ""))
     run_minutes = sum(results["wall_time_s"] for _, results, _ in finished if results) / 60
+    invocation = "" if args.table_only else (f"this invocation: {seconds / 60:.1f} min on "
+                                             f"{os.cpu_count()} CPU cores, no GPU used; ")
+    summary = (f"Command: {command}; {'/'.join(map(str, seeds))} "
+               f"seed{'s' if seeds != [1] else ''} per row; MLP input: {args.mlp_input}; "
+               f"{invocation}sum of its runs' wall times (the HHIM initialisations included) "
+               f"{run_minutes:.1f} min.")
+    best_policy = ("A run's best policy is its evaluation with the highest setting-1 success (ties "
+                   "to the later one), with all three settings of that one evaluation")
+    protocols = ("Two evaluation protocols, each with its own best policy: \"sampled\" (the "
+                 "headline), the Gaussian policies' actions sampled from the learned Gaussian; "
+                 "\"mean\", their means. The HL acts by its argmax and TD3+BC's actor is "
+                 "deterministic under both.")
+    if is_ladder_report(args):
+        return write_ladder(args, tables, starts, f"{summary} Cells: mean +- standard error over "
+                            f"seeds of the best policies' success rates in settings 1 and 3; "
+                            f"data: the dataset's own success rate (the share of its episodes "
+                            f"that reach the goal; - where its .npz is missing). {best_policy}. "
+                            f"{protocols}")
+    paper = json.load(open(os.path.join(ROOT, "paper_table1.json")))["rows"] if own_world else None
     title = ("Table 1, reproduced" if own_world else
              f"Table 1's rows in {args.world} (no paper values: the paper has no such world; "
              f"settings 1 and 2: two halves of the maze's start/goal cell pairs, setting 3: the "
@@ -621,27 +722,14 @@ def write_report(args: Args, seconds: float) -> str:
                         f"earlier setting 2, every pair of setting 1's start and goal tiles but "
                         f"setting 1's own (benchmarks/setting2.py re-evaluates their best "
                         f"policies)")
-    invocation = "" if args.table_only else (f"this invocation: {seconds / 60:.1f} min on "
-                                             f"{os.cpu_count()} CPU cores, no GPU used; ")
-    text = [f"# {title}\n\nCommand: {command}; {'/'.join(map(str, seeds))} "
-            f"seed{'s' if seeds != [1] else ''} per row; MLP input: {args.mlp_input}; "
-            f"{invocation}sum of its runs' wall times (the HHIM initialisations included) "
-            f"{run_minutes:.1f} min. Cells: "
+    text = [f"# {title}\n\n{summary} Cells: "
             f"mean +- standard error over seeds of the success rate (12 layouts x "
             f"--eval-episodes per setting and seed: 120 for the paper preset, 60 for quick)"
-            f"{paper_cells}. A run's best policy is its evaluation with the highest "
-            f"setting-1 success (ties to the later one), with all three settings of that one "
-            f"evaluation; its last policy is its final evaluation. Two evaluation protocols, "
-            f"each with its own best policy: \"sampled\" (the headline), the Gaussian policies' "
-            f"actions sampled from the learned Gaussian; \"mean\", their means. The HL acts by "
-            f"its argmax and TD3+BC's actor is deterministic under both.\n"]
-    refined = refined_run(args)
+            f"{paper_cells}. {best_policy}; its last policy is its final evaluation. "
+            f"{protocols}\n"]
     for protocol in PROTOCOLS:
         text += protocol_section(tables[protocol], paper, protocol, table_rows(args.world))
-        starts = (tables[protocol] if refined == "stage1_init"
-                  else {**tables[protocol],
-                        **aggregate(runs, protocol, {"Stage 1, w init": refined})})
-        text += refinement_section(starts, protocol)
+        text += refinement_section(starts[protocol], protocol)
     text += budget_section(table)
     text += option_recovery_section(table, table_rows(args.world))
     others = ", ".join(f"`table1_{p}.png`, `curves_{p}.png` ({p})" for p in PROTOCOLS[1:])
@@ -654,6 +742,86 @@ def write_report(args: Args, seconds: float) -> str:
         suffix = "" if protocol == PROTOCOLS[0] else f"_{protocol}"
         plot(tables[protocol], paper, args.results, suffix, protocol, table_rows(args.world))
     return report
+
+
+LADDER_SETTINGS = ("setting_1", "setting_3")  # the settings of ladder.md and ladder.png
+
+
+def ladder_section(table, protocol: str, rows: tuple, success: dict) -> list[str]:
+    """One protocol's ladder table: a line per dataset of `success` {dataset: its own success
+    rate or None}, with that rate and the best policies of `rows` in LADDER_SETTINGS."""
+    header = ("| dataset | data | "
+              + " | ".join(f"{row} {s[-1]}" for row in rows for s in LADDER_SETTINGS) + " |\n"
+              + "|---" * (2 + len(rows) * len(LADDER_SETTINGS)) + "|\n")
+    headline = " (the headline)" if protocol == PROTOCOLS[0] else ""
+    text = [f"\n## Protocol \"{protocol}\"{headline}: best policies\n\n{header}"]
+    for dataset, rate in success.items():
+        cells = ["-" if rate is None else f"{rate:.3f}"]
+        for row in rows:
+            entry = table.get((row, dataset))
+            cells += [f"{entry['best'][s][0]:.3f} +- {entry['best'][s][1]:.3f}" if entry else "-"
+                      for s in LADDER_SETTINGS]
+        text.append(f"| {dataset} | {' | '.join(cells)} |\n")
+    return text
+
+
+def write_ladder(args: Args, tables: dict, starts: dict, header: str) -> str:
+    """ladder.md (`header`, then per protocol of `tables` {protocol: aggregate} the ladder table
+    and stage 2 paired with the runs of `starts` that it refines) and ladder.png, in RESULTS, on
+    chosen_datasets with the rows of chosen_runs; returns ladder.md's text."""
+    chosen = chosen_runs(args)
+    rows = tuple(row for row in table_rows(args.world) if ROWS[row][0] in chosen)
+    success = {dataset: dataset_success(path) for dataset, path in dataset_paths(args).items()}
+    text = [f"# The data-quality ladder\n\n{header} Datasets (reproduce.LADDER): the optimal "
+            f"collector with --hl-epsilon E (optimal-hlE) or --ll-noise S (optimal-llS), and the "
+            f"mediocre collector.\n"]
+    for protocol in PROTOCOLS:
+        text += ladder_section(tables[protocol], protocol, rows, success)
+        text += refinement_section(starts[protocol], protocol, tuple(success))
+    text.append(f"\nPlot: `ladder.png` ({PROTOCOLS[0]}: the best policies against the datasets' "
+                f"own success rates).\n")
+    report = "".join(text)
+    with open(os.path.join(args.results, "ladder.md"), "w") as f:
+        f.write(report)
+    plot_ladder(tables[PROTOCOLS[0]], rows, success, args.results)
+    return report
+
+
+def plot_ladder(table, rows: tuple, success: dict, results_dir: str) -> None:
+    """ladder.png: a panel per setting of LADDER_SETTINGS, each row's best policies (mean +- one
+    standard error over seeds) against the datasets' own success rates `success` {dataset: rate
+    or None}: a line through the datasets not in LADDER_MARKERS (the HL-noise ladder), and those
+    of LADDER_MARKERS apart with their markers; a dataset without a rate is left out."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+    fig, axes = plt.subplots(1, len(LADDER_SETTINGS), figsize=(12, 5), sharey=True)
+    for ax, setting in zip(axes, LADDER_SETTINGS):
+        for r, row in enumerate(rows):
+            points = {dataset: (rate, *table[row, dataset]["best"][setting])
+                      for dataset, rate in success.items()
+                      if rate is not None and (row, dataset) in table}
+            joined = [point for dataset, point in points.items() if dataset not in LADDER_MARKERS]
+            if joined:
+                x, y, se = zip(*joined)
+                ax.errorbar(x, y, yerr=se, fmt="o-", color=f"C{r}", capsize=3)
+            for dataset, marker in LADDER_MARKERS.items():
+                if dataset in points:
+                    x, y, se = points[dataset]
+                    ax.errorbar([x], [y], yerr=[se], fmt=marker, color=f"C{r}", capsize=3)
+        ax.set_title(f"setting {setting[-1]}")
+        ax.set_xlabel("the dataset's own success rate")
+    axes[0].set_ylabel(f"success rate (best policy, {PROTOCOLS[0]})")
+    handles = [Line2D([], [], color=f"C{r}", label=row) for r, row in enumerate(rows)]
+    handles.append(Line2D([], [], color="grey", marker="o", label="joined: " + ", ".join(
+        dataset for dataset in success if dataset not in LADDER_MARKERS)))
+    handles += [Line2D([], [], color="grey", marker=marker, ls="none", label=dataset)
+                for dataset, marker in LADDER_MARKERS.items() if dataset in success]
+    fig.legend(handles=handles, loc="upper center", ncol=4, fontsize=8)
+    fig.tight_layout(rect=(0, 0, 1, 0.88))
+    fig.savefig(os.path.join(results_dir, "ladder.png"), dpi=100)
+    plt.close(fig)
 
 
 def plot(table, paper, results_dir, suffix: str = "", protocol: str = PROTOCOLS[0],
@@ -708,8 +876,9 @@ def list_presets() -> None:
              f"iterations (flat rows) / {iterations['hierarchical']} (hierarchical): "
              f"{PRESET_TIMES[name]}"
              for name, (seeds, iterations, _, _) in PRESETS.items()]
-    print("reproduce.py runs Table 1 with a preset; choose one:\n" + "\n".join(lines)
-          + "\n  (--table-only rebuilds the tables of finished runs)", file=sys.stderr)
+    print("reproduce.py runs Table 1 (or the data-quality ladder) with a preset; choose one:\n"
+          + "\n".join(lines) + "\n  (--table-only rebuilds the tables of finished runs)",
+          file=sys.stderr)
     raise SystemExit(2)
 
 
@@ -726,12 +895,19 @@ def main(args: Args) -> None:
     if unknown := [name for name in args.rows if name not in rows]:
         cli.exit_with_error(f"--rows {' '.join(unknown)}: not a row of this world; the rows are "
                             f"{', '.join(rows)}")
+    if unknown := [name for name in args.datasets if name not in LADDER]:
+        cli.exit_with_error(f"--datasets {' '.join(unknown)}: not a dataset of the ladder; the "
+                            f"datasets are {', '.join(LADDER)}")
+    if args.world != worlds.DEFAULT_WORLD and (args.datasets or args.preset == "ladder"):
+        cli.exit_with_error(f"--world {args.world}: the ladder's datasets (--datasets, --preset "
+                            f"ladder) are collected in {worlds.DEFAULT_WORLD} only")
     if args.results is None:
         args.results = os.path.join("results",
                                     *([] if args.world == worlds.DEFAULT_WORLD else [args.world]),
                                     *([] if args.preset in (None, "paper") else [args.preset]))
     cli.check_writable(args.results, "--results", folder=True)
-    if args.table_only and not aggregate(os.path.join(args.results, "runs")):
+    if args.table_only and not aggregate(os.path.join(args.results, "runs"),
+                                         datasets=chosen_datasets(args)):
         cli.exit_with_error(f"--table-only: no finished runs (RUN/results.json) in "
                             f"{os.path.join(args.results, 'runs')} to tabulate")
     os.makedirs(args.results, exist_ok=True)

@@ -506,3 +506,126 @@ def test_rows_runs_those_rows_with_the_runs_they_need(capsys):
         reproduce.main(reproduce.Args(preset="quick", results="R", rows=["td3bc"]))
     assert "--rows td3bc: not a row of this world; the rows are bc, bc_vrn, td3_bc" in (
         capsys.readouterr().err)
+
+
+def _option(job, flag):
+    return job.command[job.command.index(flag) + 1]
+
+
+def test_the_ladder_preset_runs_its_rows_seed_by_seed_on_every_ladder_dataset():
+    jobs = reproduce.build_jobs(reproduce.Args(preset="ladder", results="R", data_dir="D"))
+    collect = [sys.executable, "collect_data.py", "--quality", "optimal"]
+    assert [(job.name, job.command, job.done_file, job.needs) for job in jobs[:6]] == [
+        ("data-optimal", [*collect, "--out", os.path.join("D", "optimal.npz")],
+         os.path.join("D", "optimal.npz"), []),
+        *((f"data-optimal-{name}", [*collect, flag, value, "--eval-episodes", "0", "--out",
+                                    os.path.join("D", f"optimal-{name}.npz")],
+           os.path.join("D", f"optimal-{name}.npz"), [])
+          for name, flag, value in [("hl0.1", "--hl-epsilon", "0.1"),
+                                    ("hl0.25", "--hl-epsilon", "0.25"),
+                                    ("hl0.5", "--hl-epsilon", "0.5"),
+                                    ("ll1.0625", "--ll-noise", "1.0625")]),
+        ("data-mediocre", [sys.executable, "collect_data.py", "--quality", "mediocre", "--out",
+                           os.path.join("D", "mediocre.npz")],
+         os.path.join("D", "mediocre.npz"), [])]
+    runs = ["hhim_init", "bc_vrn", "stage1_init", "horible_vrn", "hbcq", "iql"]
+    # seed by seed, dataset by dataset (LADDER's order), each dataset's runs in the table's order
+    assert [job.name for job in jobs[6:]] == [f"{run}-{dataset}-s{seed}" for seed in range(3)
+                                             for dataset in reproduce.LADDER for run in runs]
+    by_name = {job.name: job for job in jobs}
+    init, stage1 = by_name["hhim_init-optimal-hl0.25-s2"], by_name["stage1_init-optimal-hl0.25-s2"]
+    assert init.needs == ["data-optimal-hl0.25"] and _option(init, "--iterations") == "2500"
+    assert stage1.needs == ["data-optimal-hl0.25", "hhim_init-optimal-hl0.25-s2"]
+    assert _option(stage1, "--dataset") == os.path.join("D", "optimal-hl0.25.npz")
+    for name in ("horible_vrn", "hbcq"):
+        assert by_name[f"{name}-mediocre-s1"].needs == ["data-mediocre", "stage1_init-mediocre-s1"]
+    for name in ("bc_vrn", "stage1_init", "horible_vrn", "hbcq", "iql"):  # the paper preset's
+        job = by_name[f"{name}-optimal-ll1.0625-s0"]
+        assert [_option(job, flag) for flag in ("--iterations", "--eval-every", "--eval-episodes",
+                                                "--seed")] == ["10000", "2500", "10", "0"]
+    assert reproduce.is_ladder_report(reproduce.Args(preset="ladder"))
+    budget = reproduce.build_jobs(reproduce.Args(preset="ladder", results="R", data_dir="D",
+                                                 seeds=1, budgets={"iql": 20000}))
+    assert {_option(job, "--iterations") for job in budget if job.name.startswith("iql-")} == {
+        "20000"}
+
+
+def test_datasets_picks_a_subset_of_the_ladder_for_the_paper_preset():
+    args = reproduce.Args(preset="paper", seeds=1, results="R", data_dir="D", rows=["bc"],
+                          datasets=["mediocre", "optimal-hl0.25"])
+    jobs = reproduce.build_jobs(args)
+    assert [job.name for job in jobs] == ["data-optimal-hl0.25", "data-mediocre",  # LADDER order
+                                          "bc-optimal-hl0.25-s0", "bc-mediocre-s0"]
+    assert _option(jobs[2], "--dataset") == os.path.join("D", "optimal-hl0.25.npz")
+    assert reproduce.is_ladder_report(args)
+    table = reproduce.Args(preset="paper", results="R", data_dir="D",
+                           datasets=["mediocre", "optimal"])
+    assert not reproduce.is_ladder_report(table)
+    assert [(job.name, job.command) for job in reproduce.build_jobs(table)] == [
+        (job.name, job.command)
+        for job in reproduce.build_jobs(reproduce.Args(preset="paper", results="R", data_dir="D"))]
+    parsed = cli.parse(reproduce.Args, ["--preset", "paper", "--datasets", "optimal-hl0.5",
+                                        "mediocre"])
+    assert reproduce.chosen_datasets(parsed) == ("optimal-hl0.5", "mediocre")
+
+
+def test_datasets_of_no_ladder_or_in_another_world_are_refused(tmp_path, capsys):
+    for args, message in [
+            (reproduce.Args(preset="paper", datasets=["optimal", "hl0.1", "noisy"]),
+             "--datasets hl0.1 noisy: not a dataset of the ladder; the datasets are optimal, "
+             "optimal-hl0.1, optimal-hl0.25, optimal-hl0.5, optimal-ll1.0625, mediocre"),
+            (reproduce.Args(preset="ladder", world="pointmaze-large"),
+             "--world pointmaze-large: the ladder's datasets (--datasets, --preset ladder) are "
+             "collected in pointmazenav only"),
+            (reproduce.Args(preset="quick", world="pointmaze-large", datasets=["optimal"]),
+             "--world pointmaze-large: the ladder's datasets (--datasets, --preset ladder) are "
+             "collected in pointmazenav only")]:
+        args.results = str(tmp_path / "results")
+        with pytest.raises(SystemExit) as exit_info:
+            reproduce.main(args)
+        assert exit_info.value.code == 2
+        assert capsys.readouterr().err == f"error: {message}\n"
+    assert os.listdir(tmp_path) == []
+
+
+def test_the_ladder_report_reads_the_datasets_success_and_pairs_stage_2_by_seed(tmp_path, capsys):
+    data_dir, results = tmp_path / "data", tmp_path / "results"
+    data_dir.mkdir()
+    for name, rate in [("optimal", 0.95), ("optimal-hl0.1", 0.8), ("optimal-hl0.5", 0.5),
+                       ("optimal-ll1.0625", 0.6), ("mediocre", 0.4)]:  # optimal-hl0.25: missing
+        np.savez(data_dir / f"{name}.npz", meta=json.dumps({"success_rate": rate}))
+    runs = results / "runs"
+    # per seed on optimal-hl0.1: stage 1 w init best, last; HORIBLe-VRN best, last
+    for seed, (s1_best, s1_last, best, last) in enumerate([(0.8, 0.6, 0.8, 0.7),
+                                                            (0.9, 0.7, 0.9, 0.9)]):
+        _fake_run(runs, "stage1_init", "optimal-hl0.1", seed, [s1_best] * 3, [s1_last] * 3)
+        _fake_run(runs, "horible_vrn", "optimal-hl0.1", seed, [best] * 3, [last] * 3)
+        _fake_run(runs, "bc_vrn", "optimal-hl0.5", seed, [0.3 + 0.2 * seed, 0.0, 0.1], [0.0] * 3)
+    reproduce.main(reproduce.Args(preset="ladder", table_only=True, results=str(results),
+                                  data_dir=str(data_dir)))
+    report = capsys.readouterr().out
+    assert (results / "ladder.md").read_text() + "\n" == report
+    assert (results / "ladder.png").exists() and not (results / "table1.md").exists()
+    assert report.startswith("# The data-quality ladder\n\nCommand: `python reproduce.py --preset "
+                             "ladder` (the tables rebuilt from its finished runs by --table-only); "
+                             "2 seeds per row;")
+    sampled, mean = report.split('## Protocol "mean"')
+    assert '## Protocol "sampled" (the headline): best policies' in sampled
+    ladder = sampled.split("### Stage 2")[0].splitlines()
+    assert ("| dataset | data | BC VRN 1 | BC VRN 3 | Stage 1, w init 1 | Stage 1, w init 3 | "
+            "HORIBLe-VRN 1 | HORIBLe-VRN 3 | HBCQ 1 | HBCQ 3 | IQL 1 | IQL 3 |") in ladder
+    assert [line.split(" | ")[0] for line in ladder[ladder.index("|---" * 12 + "|") + 1:]
+            if line] == [f"| {name}" for name in reproduce.LADDER]
+    no_runs = " | ".join(["-"] * 10) + " |"  # the runs of optimal-hl0.1 are not optimal's
+    assert f"| optimal | 0.950 | {no_runs}" in ladder
+    assert f"| optimal-hl0.25 | - | {no_runs}" in ladder
+    assert "| optimal-hl0.5 | 0.500 | 0.400 +- 0.100 | 0.100 +- 0.000 | - |" in sampled
+    assert "| optimal-hl0.5 | 0.500 | 0.200 +- 0.050 | 0.050 +- 0.000 | - |" in mean
+    assert ("| optimal-hl0.1 | 0.800 | - | - | 0.850 +- 0.050 | 0.850 +- 0.050 | 0.850 +- 0.050 "
+            "| 0.850 +- 0.050 | - |") in sampled
+    assert ("| optimal-hl0.1 | HORIBLe-VRN last - stage 1 w init last (its start) | 2 | "
+            "+0.150 +- 0.050: holds | +0.150 +- 0.050: holds | +0.150 +- 0.050: holds |") in sampled
+    assert ("| optimal-hl0.1 | HORIBLe-VRN best - stage 1 w init last | 2 | +0.200 +- 0.000, "
+            "no spread over seeds: no verdict |") in sampled
+    assert "(mean, paired by seed)" in mean and "| 2 | +0.075 +- 0.025: holds |" in mean
+    assert reproduce.dataset_success(str(data_dir / "optimal-hl0.25.npz")) is None
