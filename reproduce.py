@@ -687,6 +687,10 @@ def write_report(args: Args, seconds: float) -> str:
     command = (f"`python reproduce.py{world}" + (f" --preset {args.preset}" if args.preset else "")
                + (f" --seeds {args.seeds}" if args.seeds else "")
                + (f" --datasets {' '.join(args.datasets)}" if args.datasets else "")
+               + (f" --rows {' '.join(args.rows)}" if args.rows else "")
+               + (" --budgets " + " ".join(f"{name} {n}" for name, n in args.budgets.items())
+                  if args.budgets else "")
+               + (f" --refine-from {args.refine_from}" if args.refine_from else "")
                + (f" --mlp-input {args.mlp_input}" if args.mlp_input != "relative" else "") + "`"
                + (" (the tables rebuilt from its finished runs by --table-only)"
                   if args.table_only else ""))
