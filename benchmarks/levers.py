@@ -135,7 +135,8 @@ def alpha_report(args: Args, runs: dict) -> list[str]:
         mean = {value: reproduce.mean_se(s)[0] for value, s in best_s1.items() if s}
         q_term = ", ".join(f"{value:g}: {mean[0.0] - m:+.3f}" for value, m in mean.items()
                            if value != 0.0)
-        lines.append(f"\nBC (`{args.bc_runs}`, {bc['seeds']} seeds), best policies, setting 1: "
+        lines.append(f"\nBC (`{args.bc_runs}`, {bc['seeds']} seeds of "
+                     f"{bc['curves'][0][-1]['iteration']} iterations), best policies, setting 1: "
                      f"{bc['best']['setting_1'][0]:.3f} +- {bc['best']['setting_1'][1]:.3f}. "
                      f"The gap to BC, split: BC minus alpha 0 (the deterministic actor's "
                      f"ceiling) {bc['best']['setting_1'][0] - mean[0.0]:+.3f}; alpha 0 minus "

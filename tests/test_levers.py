@@ -50,7 +50,7 @@ def test_alpha_report_splits_the_gap_to_bc(tmp_path):
     assert "| 0 | 2 | 0.450 +- 0.050 | 0.450 +- 0.050 | 0.450 +- 0.050 | 0.450 +- 0.050 | " \
            "-11.000 +- 1.000 |" in report
     # BC 0.75; alpha 0: 0.45, the ceiling 0.30; alpha 2.5: 0.15, the Q term 0.30
-    assert "setting 1: 0.750 +- 0.050" in report
+    assert "2 seeds of 10 iterations), best policies, setting 1: 0.750 +- 0.050" in report
     assert "ceiling) +0.300; alpha 0 minus each alpha (the Q term): 2.5: +0.300." in report
     assert (tmp_path / "levers.md").read_text() == report
 
