@@ -178,6 +178,7 @@ class Job:
     command: list
     done_file: str  # the job is done when this file exists
     needs: list = field(default_factory=list)  # names of the jobs it needs
+    rerun: bool = False  # finished, but runs again (rerun_for_missing_checkpoints)
 
 
 def refined_run(args: Args) -> str:
@@ -307,6 +308,23 @@ def set_damaged_aside(jobs: list[Job]) -> None:
                       f"{job.name} runs again", flush=True)
 
 
+def rerun_for_missing_checkpoints(jobs: list[Job]) -> None:
+    """Mark to run again every finished training job whose checkpoint.pt a job that is not done
+    needs and its folder lacks (Table 1's runs keep results.json, not checkpoint.pt), one line
+    each; a job marked so is not done, so the same holds for the checkpoints it needs."""
+    by_name = {job.name: job for job in jobs}
+    for job in reversed(jobs):  # a job comes after the jobs it needs
+        if os.path.exists(job.done_file) and not job.rerun:
+            continue
+        for need in (by_name[name] for name in job.needs):
+            checkpoint = os.path.join(os.path.dirname(need.done_file), "checkpoint.pt")
+            if (need.done_file.endswith("results.json") and os.path.exists(need.done_file)
+                    and not need.rerun and not os.path.exists(checkpoint)):
+                need.rerun = True
+                print(f"{need.name} is finished but has no {checkpoint}, which {job.name} "
+                      f"needs: it runs again", flush=True)
+
+
 def run_results(runs_dir: str) -> list[tuple[str, dict | None, str | None]]:
     """(path, results, problem) of every run folder's results.json in `runs_dir` (load_results)."""
     paths = [os.path.join(runs_dir, folder, "results.json")
@@ -382,7 +400,7 @@ def execute(jobs: list[Job], submit, poll_seconds: float = 0.5, slots: int | Non
     `slots` at a time (None: all at once), so that with local workers a seed's chain (HHIM init,
     stage 1 w init, stage 2, HBCQ) finishes before the next seed starts; a failed job's dependants
     are skipped. `submit(job)` returns a future. Returns {name: "done" | "failed" | "skipped"}."""
-    status = {job.name: "done" for job in jobs if os.path.exists(job.done_file)}
+    status = {job.name: "done" for job in jobs if os.path.exists(job.done_file) and not job.rerun}
     pending = [job for job in jobs if job.name not in status]
     running: dict = {}
     print(f"{len(jobs)} jobs, {len(status)} already done, {len(pending)} to run", flush=True)
@@ -919,8 +937,9 @@ def main(args: Args) -> None:
         cli.check_writable(args.data_dir, "--data-dir", folder=True)
         jobs = build_jobs(args)
         set_damaged_aside(jobs)
+        rerun_for_missing_checkpoints(jobs)
         stale = [why for job in jobs
-                 if os.path.exists(job.done_file)
+                 if os.path.exists(job.done_file) and not job.rerun
                  and (why := not_reusable(job, args.mlp_input, worlds.get_world(args.world)))]
         if stale:
             cli.exit_with_error(f"{stale[0]} ({len(stale)} finished files so): they cannot be "

@@ -629,3 +629,30 @@ def test_the_ladder_report_reads_the_datasets_success_and_pairs_stage_2_by_seed(
             "no spread over seeds: no verdict |") in sampled
     assert "(mean, paired by seed)" in mean and "| 2 | +0.075 +- 0.025: holds |" in mean
     assert reproduce.dataset_success(str(data_dir / "optimal-hl0.25.npz")) is None
+
+
+def test_a_finished_run_without_the_checkpoint_a_job_needs_runs_again(tmp_path, capsys):
+    """Table 1's runs keep results.json, not checkpoint.pt: stage 2 on them needs stage 1 w init
+    again, and that run its HHIM init, unless their checkpoints are there."""
+    def jobs():
+        return {job.name: job for job in reproduce.build_jobs(reproduce.Args(
+            preset="smoke", results=str(tmp_path), data_dir="D", rows=["horible_vrn"]))}
+    for name in ("hhim_init", "stage1_init"):
+        _fake_run(tmp_path / "runs", name, "optimal", 0, [0.5] * 3, [0.5] * 3)
+    graph = jobs()
+    reproduce.rerun_for_missing_checkpoints(list(graph.values()))
+    assert [name for name, job in graph.items() if job.rerun] == [
+        "hhim_init-optimal-s0", "stage1_init-optimal-s0"]
+    start = tmp_path / "runs" / "stage1_init-optimal-s0"
+    assert (f"stage1_init-optimal-s0 is finished but has no {start / 'checkpoint.pt'}, which "
+            f"horible_vrn-optimal-s0 needs: it runs again") in capsys.readouterr().out
+    (tmp_path / "runs" / "hhim_init-optimal-s0" / "checkpoint.pt").write_bytes(b"")
+    graph = jobs()
+    reproduce.rerun_for_missing_checkpoints(list(graph.values()))
+    assert [name for name, job in graph.items() if job.rerun] == ["stage1_init-optimal-s0"]
+    _fake_run(tmp_path / "runs", "horible_vrn", "optimal", 0, [0.5] * 3, [0.5] * 3)
+    graph = jobs()  # stage 2 finished: nothing needs a checkpoint
+    reproduce.rerun_for_missing_checkpoints(list(graph.values()))
+    assert not any(job.rerun for job in graph.values())
+    status = reproduce.execute([graph["stage1_init-optimal-s0"]], submit=None)
+    assert status == {"stage1_init-optimal-s0": "done"}
