@@ -736,6 +736,9 @@ def write_report(args: Args, seconds: float) -> str:
              f"Table 1's rows in {args.world} (no paper values: the paper has no such world; "
              f"settings 1 and 2: two halves of the maze's start/goal cell pairs, setting 3: the "
              f"other PointMaze mazes)")
+    if args.preset == "curves":
+        title += (" from the learning curves (not Table 1 of record: a best policy here is the "
+                  "best of more evaluations, which inflates it)")
     paper_cells = "; [the paper's value]" if own_world else ""
     earlier = sum("settings_revision" not in results for _, results, _ in finished if results)
     if own_world and earlier:
