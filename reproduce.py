@@ -530,15 +530,22 @@ def budget_section(table, protocol: str = PROTOCOLS[0]) -> list[str]:
             last_two = sorted({p["iteration"] for p in entry["curves"][0]})[-2:]
             points = [mean_se([p["setting_1"] for curve in entry["curves"] for p in curve
                                if p["iteration"] == i]) for i in last_two]
+            at = [{p["iteration"]: p["setting_1"] for p in curve} for curve in entry["curves"]]
+            rises = [mean_se([seed[BUDGET_CANDIDATES[-1]] - seed[c] for seed in at])
+                     for c in BUDGET_CANDIDATES[:-1]]
             lines.append(f"| {row} | {dataset} | {n} | " + " | ".join(
-                f"{i}: {m:.3f} +- {se:.3f}" for i, (m, se) in zip(last_two, points)) + " |\n")
+                f"{i}: {m:.3f} +- {se:.3f}" for i, (m, se) in zip(last_two, points)) + " | "
+                + " / ".join(f"{m:+.3f} +- {se:.3f}" for m, se in rises) + " |\n")
     if not lines:
         return []
     return [f"\n## Budgets ({protocol}, setting 1)\n\nEach row's budget N: the smallest of "
             f"{', '.join(map(str, BUDGET_CANDIDATES))} after which the mean setting-1 success "
             f"rises by less than {BUDGET_RISE}, or by less than 2 standard errors, up to "
-            f"{BUDGET_CANDIDATES[-1]} (`budget_rule`); the curve's last two points.\n\n"
-            "| row | dataset | N | second to last | last |\n|---|---|---|---|---|\n", *lines]
+            f"{BUDGET_CANDIDATES[-1]} (`budget_rule`); the curve's last two points; the rise to "
+            f"{BUDGET_CANDIDATES[-1]} from each smaller candidate (per-seed differences).\n\n"
+            f"| row | dataset | N | second to last | last | rise to {BUDGET_CANDIDATES[-1]} from "
+            f"{' / '.join(map(str, BUDGET_CANDIDATES[:-1]))} |\n|---|---|---|---|---|---|\n",
+            *lines]
 
 
 FAR = 0.15  # a row this far from the paper in most of its columns gets a row ablation
