@@ -149,21 +149,18 @@ def tau_report(args: Args, runs: dict) -> list[str]:
     lines = ["| row | tau | seeds | last - start s1 | last - start s3 | best - start s1 | "
              "best - start s3 | overrules the imitation model | allowed 1 / 2 / 3+ |\n"
              "|---|---|---|---|---|---|---|---|---|\n"]
+    starts = {seed: reproduce.load_results(os.path.join(stage1_run(args, seed), "results.json"))[0]
+              for seed in range(args.seeds)}  # the refined runs, read once
     for name, _ in LEVERS["tau"][1]:
         for value in args.values:
-            pairs = []
-            for seed in range(args.seeds):
-                start, problem = reproduce.load_results(
-                    os.path.join(stage1_run(args, seed), "results.json"))
-                run = runs.get(f"{name}-tau{value:g}-mediocre-s{seed}")
-                if run and start:
-                    pairs.append((run, start[PROTOCOLS[0]]["last"]))
+            pairs = [(run, starts[seed][PROTOCOLS[0]]["last"]) for seed in range(args.seeds)
+                     if starts[seed] and (run := runs.get(f"{name}-tau{value:g}-mediocre-s{seed}"))]
             gains = [cell([run[PROTOCOLS[0]][kind][s] - start[s] for run, start in pairs])
                      for kind in ("last", "best") for s in SETTING_COLUMNS]
             constraint = [run["bcq_constraint"] for run, _ in pairs]
-            allowed = " / ".join(cell([c[k] for c in constraint]).split(" +- ")[0]
-                                 if constraint else "-"
-                                 for k in ("allowed_1", "allowed_2", "allowed_3_or_more"))
+            allowed = " / ".join(
+                f"{reproduce.mean_se([c[k] for c in constraint])[0]:.3f}" if constraint else "-"
+                for k in ("allowed_1", "allowed_2", "allowed_3_or_more"))
             lines.append(f"| {name} | {value:g} | {len(pairs)} | {' | '.join(gains)} | "
                          f"{cell([c['overrules_imitation'] for c in constraint])} | {allowed} |\n")
     return lines
