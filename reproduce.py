@@ -77,8 +77,10 @@ ROWS = {
     "Stage 1, w init": ("stage1_init", ["horible_stage1.py", "--init"], "hierarchical", "hhim_init"),
     "HORIBLe-VRN": ("horible_vrn", ["horible_stage2.py", "--stage1"], "refinement", "stage1_init"),
     "HBCQ": ("hbcq", ["hbcq.py", "--stage1"], "refinement", "stage1_init"),
-    "IQL": ("iql", ["iql.py"], "flat", None),  # beyond the paper: no paper value, no fidelity
+    "IQL": ("iql", ["iql.py"], "flat", None),
 }
+BEYOND_PAPER = ("IQL",)  # rows with no paper value, left out of the fidelity figures
+PAPER_ROWS = tuple(row for row in ROWS if row not in BEYOND_PAPER)
 # the rows run in a world other than PointMazeNav-v0: the flat rows, HHIM, and HORIBLe-VRN with
 # the stage 1 it refines
 WORLD_ROWS = ("BC", "BC VRN", "ORL", "HHIM", "Stage 1, w init", "HORIBLe-VRN")
@@ -220,6 +222,19 @@ def is_ladder_report(args: Args) -> bool:
     return args.preset == "ladder" or chosen_datasets(args) != DATASETS
 
 
+def train_command(script: list, dataset: str, seed: int, iterations: int, eval_divisor: int,
+                  eval_episodes: int, out: str, extra: str = "", checkpoint: str | None = None,
+                  world: list | None = None, mlp_input: str = "relative") -> list:
+    """The command line of one training job: `script` (and the checkpoint it refines) on
+    `dataset` for `iterations`, evaluating every iterations // eval_divisor with `eval_episodes`
+    per layout, writing `out` (replacing what a failed attempt left), then `extra`."""
+    return [sys.executable, *script, *([checkpoint] if checkpoint else []), *(world or []),
+            "--dataset", dataset, "--seed", str(seed), "--iterations", str(iterations),
+            "--eval-every", str(max(1, iterations // eval_divisor)),
+            "--eval-episodes", str(eval_episodes), "--mlp-input", mlp_input,
+            "--out", out, "--overwrite", *shlex.split(extra)]
+
+
 def build_jobs(args: Args) -> list[Job]:
     """The job graph: datasets, then seed by seed and dataset by dataset the HHIM init (2500
     iterations), the stage 1 w init run of --refine-from when it is one of its own, and every
@@ -242,16 +257,13 @@ def build_jobs(args: Args) -> list[Job]:
         for dataset, path in paths.items():
             def train(name, script, kind, needs=None, n=None):
                 out = os.path.join(runs, f"{name}-{dataset}-s{seed}")
-                command = [sys.executable, *script]
                 if needs == "stage1_init":
                     needs = refined
-                if needs:
-                    command.append(os.path.join(runs, f"{needs}-{dataset}-s{seed}", "checkpoint.pt"))
+                checkpoint = (os.path.join(runs, f"{needs}-{dataset}-s{seed}", "checkpoint.pt")
+                              if needs else None)
                 n = n or args.budgets.get(name, iterations[kind])
-                command += [*world, "--dataset", path, "--seed", str(seed), "--iterations", str(n),
-                            "--eval-every", str(max(1, n // eval_divisor)),
-                            "--eval-episodes", str(eval_episodes), "--mlp-input", args.mlp_input,
-                            "--out", out, "--overwrite", *shlex.split(args.extra)]
+                command = train_command(script, path, seed, n, eval_divisor, eval_episodes, out,
+                                        args.extra, checkpoint, world, args.mlp_input)
                 jobs.append(Job(f"{name}-{dataset}-s{seed}", command,
                                 os.path.join(out, "results.json"),
                                 [f"data-{dataset}"] + ([f"{needs}-{dataset}-s{seed}"] if needs else [])))

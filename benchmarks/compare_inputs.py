@@ -44,7 +44,7 @@ def cells(entry: dict | None) -> str:
 
 def compare(relative: str, paper: str) -> tuple[str, list]:
     """The Markdown table and, under the headline protocol, the (row, dataset, setting-1 change)
-    of every row with both forms finished."""
+    of every row of the paper's with both forms finished."""
     text, changes = [], []
     for protocol in PROTOCOLS:
         tables = {form: reproduce.aggregate(os.path.join(folder, "runs"), protocol)
@@ -52,7 +52,7 @@ def compare(relative: str, paper: str) -> tuple[str, list]:
         text.append(f"\n### Protocol \"{protocol}\": best policies, settings 1 / 2 / 3\n\n"
                     "| row | dataset | relative | paper | paper - relative, setting 1 |\n"
                     "|---|---|---|---|---|\n")
-        for row in reproduce.ROWS:
+        for row in reproduce.PAPER_ROWS:
             for dataset in reproduce.DATASETS:
                 ours = {form: table.get((row, dataset)) for form, table in tables.items()}
                 change = "-"
@@ -75,13 +75,14 @@ def main(args: Args) -> None:
         cli.exit_with_error(f"no row has finished runs in both {args.relative}/runs and "
                             f"{args.paper}/runs")
     worst = min(changes, key=lambda change: change[2])
-    complete = len(changes) == len(reproduce.ROWS) * len(reproduce.DATASETS)
+    cells_wanted = len(reproduce.PAPER_ROWS) * len(reproduce.DATASETS)
+    complete = len(changes) == cells_wanted
     verdict = (f"Under the headline protocol ({PROTOCOLS[0]}), the largest setting-1 loss of the "
                f"paper form is {worst[2]:+.3f} ({worst[0]}, {worst[1]}); rule: the paper form "
                f"becomes the default if no row loses more than {MAX_LOSS:.2f}: "
                + ("it does" if worst[2] >= -MAX_LOSS else "the relative form stays")
-               + ("" if complete else f" (only {len(changes)} of "
-                  f"{len(reproduce.ROWS) * len(reproduce.DATASETS)} rows finished in both)") + ".")
+               + ("" if complete
+                  else f" (only {len(changes)} of {cells_wanted} rows finished in both)") + ".")
     report = table + "\n" + verdict + "\n"
     print(report)
     if args.out:

@@ -23,7 +23,6 @@ evaluates four times (at N/4, N/2, 3N/4, N) with 10 episodes per layout, as Tabl
 from __future__ import annotations
 
 import os
-import shlex
 import sys
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -90,14 +89,12 @@ def build_jobs(args: Args) -> list[reproduce.Job]:
             for name, script in scripts:
                 run = f"{name}-{args.lever}{value:g}-{dataset}-s{seed}"
                 out = os.path.join(args.results, "runs", run)
-                refines = ([os.path.join(stage1_run(args, seed), "checkpoint.pt")]
-                           if args.lever == "tau" else [])
-                command = [sys.executable, *script, *(["--stage1", *refines] if refines else []),
-                           "--dataset", os.path.join(args.data_dir, f"{dataset}.npz"),
-                           "--seed", str(seed), "--iterations", str(args.iterations),
-                           "--eval-every", str(max(1, args.iterations // 4)),
-                           "--eval-episodes", str(args.eval_episodes), option, f"{value:g}",
-                           "--out", out, "--overwrite", *shlex.split(args.extra)]
+                checkpoint = (os.path.join(stage1_run(args, seed), "checkpoint.pt")
+                              if args.lever == "tau" else None)
+                command = reproduce.train_command(
+                    [*script, *(["--stage1"] if checkpoint else [])],
+                    os.path.join(args.data_dir, f"{dataset}.npz"), seed, args.iterations, 4,
+                    args.eval_episodes, out, f"{option} {value:g} {args.extra}", checkpoint)
                 jobs.append(reproduce.Job(run, command, os.path.join(out, "results.json")))
     return jobs
 

@@ -173,8 +173,8 @@ def test_compare_inputs_applies_the_default_form_rule(tmp_path, capsys):
     import compare_inputs
     from test_reproduce import _fake_run
     for form, bc in (("relative", 0.8), ("paper", 0.75)):
-        for name, _, _, _ in reproduce.ROWS.values():
-            for dataset in reproduce.DATASETS:
+        for name, _, _, _ in (reproduce.ROWS[row] for row in reproduce.PAPER_ROWS):
+            for dataset in reproduce.DATASETS:  # the paper's rows alone are a complete pilot
                 value = bc if name == "bc" and dataset == "optimal" else 0.5
                 _fake_run(tmp_path / form / "runs", name, dataset, 0, [value] * 3, [value] * 3)
     args = compare_inputs.Args(relative=str(tmp_path / "relative"), paper=str(tmp_path / "paper"),
