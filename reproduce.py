@@ -22,13 +22,13 @@ and ladder.png (best policies against each dataset's own success rate) instead o
 
     python reproduce.py                           # lists the presets with their times, runs none
     python reproduce.py --preset quick            # all rows, 1 seed, short runs (10-30 min, 2 cores)
-    python reproduce.py --preset paper            # 10 seeds, 10000 iterations per row (about 20 h)
+    python reproduce.py --preset paper            # 10 seeds, Table 1's iterations (about 23 h)
     python reproduce.py --preset curves           # 3 seeds to 40000: the curves that choose budgets
     python reproduce.py --preset curves --refine-from 20000   # stage 2 and HBCQ refine that run
     python reproduce.py --preset paper --budgets td3_bc 40000 # a row's own iterations
     python reproduce.py --table-only              # rebuild the tables and plots from finished runs
     python reproduce.py --world pointmaze-large --preset quick --seeds 3   # the PointMaze table
-    python reproduce.py --preset ladder           # 5 rows, 6 datasets, 3 seeds (about 12 h)
+    python reproduce.py --preset ladder           # 5 rows, 6 datasets, 3 seeds (about 13 h)
 """
 
 from __future__ import annotations
@@ -94,7 +94,8 @@ def table_rows(world: str) -> tuple:
 
 # preset -> (seeds, iterations per kind, --eval-every divisor, --eval-episodes). The paper's
 # footnote 2 gives N_iter = 10000 for BC (VRN), HHIM and stage 1, and none for TD3+BC, stage 2
-# and HBCQ, which run as long here; 2500 is the HHIM initialisation of stage 1 w init.
+# and HBCQ (CHOSEN_BUDGETS, below, where their curves chose otherwise); 2500 is the HHIM
+# initialisation of stage 1 w init.
 PRESETS = {
     "quick": (1, {"flat": 1000, "hierarchical": 750, "init": 250, "refinement": 750}, 1, 5),
     "paper": (10, {"flat": 10000, "hierarchical": 10000, "init": 2500, "refinement": 10000}, 4, 10),
@@ -104,15 +105,20 @@ PRESETS = {
     "curves": (3, {"flat": 40000, "hierarchical": 40000, "init": 2500, "refinement": 40000}, 8,
                10),
 }
-PRESETS["ladder"] = (3, *PRESETS["paper"][1:])  # the LADDER datasets at the paper's iterations
+PRESETS["ladder"] = (3, *PRESETS["paper"][1:])  # the LADDER datasets, as the paper preset
+# the iterations of the rows whose budget `budget_rule` chose on the curves preset's runs, where it
+# is not the paper preset's (docs/results.md, "Budgets: the learning curves"); the paper and ladder
+# presets run them, --budgets overrides them
+CHOSEN_BUDGETS = {"td3_bc": 20000, "iql": 40000}
 # what each preset costs on a 2-core CPU, two jobs at a time (docs/benchmarks.md)
 PRESET_TIMES = {"quick": "10-30 min, datasets collected included",
-                "paper": "about 20 h (40.7 h of job time), and the IQL row's 20 runs",
+                "paper": "about 23 h (40.7 h of job time before the IQL row, whose 20 runs add "
+                         "about 5 h)",
                 "smoke": "minutes, most of them collecting the datasets (a check that everything "
                          "runs)",
                 "curves": "several days (4 times the paper preset's iterations, 3 seeds)",
-                "ladder": "about 12 h, about 1 day of job time (an estimate: 6 datasets x 3 seeds "
-                          "x 6 jobs at the paper preset's ~13 min average)"}
+                "ladder": "about 13 h, 25 h of job time (an estimate: 6 datasets x 3 seeds x 85 min, "
+                          "the 10-seed table's mean job times and IQL's curve runs)"}
 
 
 @dataclass
@@ -122,13 +128,14 @@ class Args:
     preset: Annotated[Literal["quick", "paper", "smoke", "curves", "ladder"] | None,
                       cli.unset("{quick,paper,smoke,curves,ladder}")] = None
     """quick: 1 seed, short runs (1000 iterations flat, 750 hierarchical), one evaluation at the end
-    with 5 episodes per layout (10-30 min on 2 cores); paper: 10 seeds, 10000 iterations for every
-    row (the paper's N_iter for BC, BC VRN, HHIM and stage 1; the paper gives none for TD3+BC,
-    stage 2 and HBCQ) and 2500 for the HHIM initialisation of stage 1 w init (about 20 h); smoke:
+    with 5 episodes per layout (10-30 min on 2 cores); paper: 10 seeds, 10000 iterations per row
+    (the paper's N_iter for BC, BC VRN, HHIM and stage 1; the paper gives none for stage 2 and
+    HBCQ), TD3+BC 20000 and IQL 40000 (their curves' budgets, CHOSEN_BUDGETS), and 2500 for the
+    HHIM initialisation of stage 1 w init (about 23 h); smoke:
     4 iterations (a check that everything runs, used by the tests); curves: 3 seeds, 40000
     iterations, an evaluation every 5000, the learning curves that choose each row's budget
     (budget_rule); ladder: the data-quality ladder, 3 seeds of the paper preset's runs of BC VRN,
-    stage 1 w init, HORIBLe-VRN, HBCQ and IQL on every LADDER dataset (about 12 h), reported in
+    stage 1 w init, HORIBLe-VRN, HBCQ and IQL on every LADDER dataset (about 13 h), reported in
     ladder.md and ladder.png. Required unless --table-only (which then reads the paper preset's
     folder): without it, the presets are listed"""
     seeds: Annotated[int | None, cli.unset("INT")] = None
@@ -238,7 +245,8 @@ def train_command(script: list, dataset: str, seed: int, iterations: int, eval_d
 def build_jobs(args: Args) -> list[Job]:
     """The job graph: datasets, then seed by seed and dataset by dataset the HHIM init (2500
     iterations), the stage 1 w init run of --refine-from when it is one of its own, and every
-    chosen row; a row runs the preset's iterations of its kind, or its --budgets."""
+    chosen row; a row runs its --budgets, else (paper and ladder presets) its CHOSEN_BUDGETS,
+    else the preset's iterations of its kind."""
     seeds, iterations, eval_divisor, eval_episodes = PRESETS[args.preset]
     seeds = args.seeds or seeds
     runs = os.path.join(args.results, "runs")
@@ -261,7 +269,8 @@ def build_jobs(args: Args) -> list[Job]:
                     needs = refined
                 checkpoint = (os.path.join(runs, f"{needs}-{dataset}-s{seed}", "checkpoint.pt")
                               if needs else None)
-                n = n or args.budgets.get(name, iterations[kind])
+                chosen = CHOSEN_BUDGETS if args.preset in ("paper", "ladder") else {}
+                n = n or args.budgets.get(name, chosen.get(name, iterations[kind]))
                 command = train_command(script, path, seed, n, eval_divisor, eval_episodes, out,
                                         args.extra, checkpoint, world, args.mlp_input)
                 jobs.append(Job(f"{name}-{dataset}-s{seed}", command,
@@ -916,9 +925,10 @@ def plot(table, paper, results_dir, suffix: str = "", protocol: str = PROTOCOLS[
 
 def list_presets() -> None:
     """Without --preset: what each preset runs and costs, then exit status 2."""
+    chosen = ", ".join(f"{name} {n}" for name, n in CHOSEN_BUDGETS.items())
     lines = [f"  --preset {name:<6} {seeds} seed{'s' if seeds > 1 else ''}, {iterations['flat']} "
-             f"iterations (flat rows) / {iterations['hierarchical']} (hierarchical): "
-             f"{PRESET_TIMES[name]}"
+             f"iterations (flat rows) / {iterations['hierarchical']} (hierarchical)"
+             + (f", {chosen}" if name in ("paper", "ladder") else "") + f": {PRESET_TIMES[name]}"
              for name, (seeds, iterations, _, _) in PRESETS.items()]
     print("reproduce.py runs Table 1 (or the data-quality ladder) with a preset; choose one:\n"
           + "\n".join(lines) + "\n  (--table-only rebuilds the tables of finished runs)",

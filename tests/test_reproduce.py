@@ -456,6 +456,22 @@ def test_the_curves_preset_refines_stage_1_w_init_at_its_budget():
     assert not any("_n" in job.name for job in reproduce.build_jobs(same))
 
 
+def test_the_paper_preset_runs_the_chosen_budgets_and_budgets_overrides_them():
+    def iterations(args):
+        return {job.name.split("-")[0]: (_option(job, "--iterations"), _option(job, "--eval-every"))
+                for job in reproduce.build_jobs(args) if not job.name.startswith("data-")}
+    paper = iterations(reproduce.Args(preset="paper", seeds=1, results="R", data_dir="D"))
+    assert reproduce.CHOSEN_BUDGETS == {"td3_bc": 20000, "iql": 40000}
+    assert paper["td3_bc"] == ("20000", "5000") and paper["iql"] == ("40000", "10000")
+    assert paper["bc"] == paper["hbcq"] == ("10000", "2500")
+    assert paper["hhim_init"] == ("2500", "625")
+    override = iterations(reproduce.Args(preset="paper", seeds=1, results="R", data_dir="D",
+                                         budgets={"td3_bc": 10000}))
+    assert override["td3_bc"] == ("10000", "2500") and override["iql"] == ("40000", "10000")
+    quick = iterations(reproduce.Args(preset="quick", seeds=1, results="R", data_dir="D"))
+    assert quick["td3_bc"] == quick["iql"] == ("1000", "1000")  # only paper and ladder
+
+
 def test_a_finished_run_of_another_budget_is_not_reused(tmp_path, capsys):
     _fake_run(tmp_path / "runs", "bc", "optimal", 0, [0.5] * 3, [0.5] * 3, iteration=10000)
     done = str(tmp_path / "runs" / "bc-optimal-s0" / "results.json")
@@ -542,8 +558,9 @@ def test_the_ladder_preset_runs_its_rows_seed_by_seed_on_every_ladder_dataset():
         assert by_name[f"{name}-mediocre-s1"].needs == ["data-mediocre", "stage1_init-mediocre-s1"]
     for name in ("bc_vrn", "stage1_init", "horible_vrn", "hbcq", "iql"):  # the paper preset's
         job = by_name[f"{name}-optimal-ll1.0625-s0"]
+        n = reproduce.CHOSEN_BUDGETS.get(name, 10000)
         assert [_option(job, flag) for flag in ("--iterations", "--eval-every", "--eval-episodes",
-                                                "--seed")] == ["10000", "2500", "10", "0"]
+                                                "--seed")] == [str(n), str(n // 4), "10", "0"]
     assert reproduce.is_ladder_report(reproduce.Args(preset="ladder"))
     budget = reproduce.build_jobs(reproduce.Args(preset="ladder", results="R", data_dir="D",
                                                  seeds=1, budgets={"iql": 20000}))
