@@ -711,6 +711,20 @@ def option_recovery_section(table, rows: tuple = tuple(ROWS)) -> list[str]:
             "|---|---|---|---|---|\n", *lines]
 
 
+def iterations_line(tables: list[dict], rows: tuple) -> str:
+    """Each row's iterations from its runs' last evaluations (several counts joined by /), in
+    the order of `rows`, from the first of `tables` ({(row, dataset): aggregate's entry}) that
+    has the row."""
+    parts = []
+    for row in rows:
+        table = next((t for t in tables if any(key[0] == row for key in t)), {})
+        counts = sorted({curve[-1]["iteration"] for (name, _), entry in table.items()
+                         if name == row for curve in entry["curves"]})
+        if counts:
+            parts.append(f"{row} {'/'.join(map(str, counts))}")
+    return f"Iterations per row (its runs' last evaluation): {', '.join(parts)}."
+
+
 def write_report(args: Args, seconds: float) -> str:
     """The report of the finished runs in RESULTS/runs, written there: table1.md and its plots,
     or ladder.md and ladder.png (is_ladder_report); returns the markdown."""
@@ -746,7 +760,10 @@ def write_report(args: Args, seconds: float) -> str:
     summary = (f"Command: {command}; {'/'.join(map(str, seeds))} "
                f"seed{'s' if seeds != [1] else ''} per row; MLP input: {args.mlp_input}; "
                f"{invocation}sum of its runs' wall times (the HHIM initialisations included) "
-               f"{run_minutes:.1f} min.")
+               f"{run_minutes:.1f} min. "
+               + iterations_line([table, aggregate(runs, PROTOCOLS[0], {"HHIM init": "hhim_init"},
+                                                   datasets)],
+                                 (*table_rows(args.world), "HHIM init")))
     best_policy = ("A run's best policy is its evaluation with the highest setting-1 success (ties "
                    "to the later one), with all three settings of that one evaluation")
     protocols = ("Two evaluation protocols, each with its own best policy: \"sampled\" (the "

@@ -138,7 +138,11 @@ def test_table_and_verdicts_are_computed_from_the_runs(tmp_path):
     assert "+0.250 +- 0.029: holds" in reproduce.compare(table, "HHIM", "BC", "optimal", "setting_3")
     assert "+0.100 +- 0.000, no spread over seeds: no verdict" in reproduce.compare(
         table, "Stage 1, w init", "HHIM", "optimal", "setting_3")
+    _fake_run(runs, "hhim_init", "optimal", 0, [0.1] * 3, [0.1] * 3, iteration=4)
+    _fake_run(runs, "hhim", "mediocre", 0, [0.5] * 3, [0.5] * 3, iteration=20)
     report = reproduce.write_report(reproduce.Args(results=str(tmp_path), table_only=True), 1.0)
+    assert ("Iterations per row (its runs' last evaluation): BC 10, BC VRN 10, HHIM 10/20, "
+            "Stage 1, w init 10, HHIM init 4.") in report.split("\n")[2]
     sampled, mean = report.split('## Protocol "mean"')
     assert '## Protocol "sampled" (the headline)' in sampled
     assert "| BC VRN | 0.850 +- 0.050 [0.984 +- 0.003]" in sampled
