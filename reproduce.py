@@ -554,7 +554,7 @@ def budget_section(table, protocol: str = PROTOCOLS[0]) -> list[str]:
             at = [{p["iteration"]: p["setting_1"] for p in curve} for curve in entry["curves"]]
             rises = [mean_se([seed[BUDGET_CANDIDATES[-1]] - seed[c] for seed in at])
                      for c in BUDGET_CANDIDATES[:-1]]
-            lines.append(f"| {row} | {dataset} | {n} | " + " | ".join(
+            lines.append(f"| {row} | {dataset} | {len(at)} | {n} | " + " | ".join(
                 f"{i}: {m:.3f} +- {se:.3f}" for i, (m, se) in zip(last_two, points)) + " | "
                 + " / ".join(f"{m:+.3f} +- {se:.3f}" for m, se in rises) + " |\n")
     if not lines:
@@ -564,8 +564,9 @@ def budget_section(table, protocol: str = PROTOCOLS[0]) -> list[str]:
             f"rises by less than {BUDGET_RISE}, or by less than 2 standard errors, up to "
             f"{BUDGET_CANDIDATES[-1]} (`budget_rule`); the curve's last two points; the rise to "
             f"{BUDGET_CANDIDATES[-1]} from each smaller candidate (per-seed differences).\n\n"
-            f"| row | dataset | N | second to last | last | rise to {BUDGET_CANDIDATES[-1]} from "
-            f"{' / '.join(map(str, BUDGET_CANDIDATES[:-1]))} |\n|---|---|---|---|---|---|\n",
+            f"| row | dataset | seeds | N | second to last | last | rise to "
+            f"{BUDGET_CANDIDATES[-1]} from {' / '.join(map(str, BUDGET_CANDIDATES[:-1]))} |\n"
+            f"|---|---|---|---|---|---|---|\n",
             *lines]
 
 

@@ -502,7 +502,7 @@ def test_the_budget_table_lists_the_rows_whose_curves_reach_40000(tmp_path):
                   | {"curve": curve, "wall_time_s": 1.0}, open(folder / "results.json", "w"))
     _fake_run(runs, "bc", "optimal", 0, [0.5] * 3, [0.5] * 3)  # one evaluation: no budget
     section = "".join(reproduce.budget_section(reproduce.aggregate(str(runs))))
-    assert ("| ORL | optimal | 40000 | 35000: 0.700 +- 0.000 | 40000: 0.800 +- 0.000 | "
+    assert ("| ORL | optimal | 3 | 40000 | 35000: 0.700 +- 0.000 | 40000: 0.800 +- 0.000 | "
             "+0.600 +- 0.000 / +0.400 +- 0.000 |") in section
     assert "| BC |" not in section
     report = reproduce.write_report(reproduce.Args(results=str(tmp_path), table_only=True), 0.0)
