@@ -190,11 +190,21 @@ class Job:
     rerun: bool = False  # finished, but runs again (rerun_for_missing_checkpoints)
 
 
+def chosen_budgets(preset: str | None) -> dict:
+    """The CHOSEN_BUDGETS that `preset` runs: the paper and ladder presets', no other's."""
+    return CHOSEN_BUDGETS if preset in ("paper", "ladder") else {}
+
+
+def iterations_of(args: Args, name: str, kind: str) -> int:
+    """A run's iterations: its --budgets, else its chosen_budgets, else the preset's of its kind."""
+    return args.budgets.get(name, chosen_budgets(args.preset).get(
+        name, PRESETS[args.preset or "paper"][1][kind]))
+
+
 def refined_run(args: Args) -> str:
     """The run name of the stage 1 w init runs that stage 2 and HBCQ refine: the row's own
     (stage1_init), or stage1_init_nN for a --refine-from N other than the row's iterations."""
-    own = args.budgets.get("stage1_init",
-                           PRESETS[args.preset or "paper"][1]["hierarchical"])
+    own = iterations_of(args, "stage1_init", "hierarchical")
     return ("stage1_init" if args.refine_from in (None, own)
             else f"stage1_init_n{args.refine_from}")
 
@@ -247,7 +257,7 @@ def build_jobs(args: Args) -> list[Job]:
     iterations), the stage 1 w init run of --refine-from when it is one of its own, and every
     chosen row; a row runs its --budgets, else (paper and ladder presets) its CHOSEN_BUDGETS,
     else the preset's iterations of its kind."""
-    seeds, iterations, eval_divisor, eval_episodes = PRESETS[args.preset]
+    seeds, _, eval_divisor, eval_episodes = PRESETS[args.preset]
     seeds = args.seeds or seeds
     runs = os.path.join(args.results, "runs")
     paths = dataset_paths(args)
@@ -269,8 +279,7 @@ def build_jobs(args: Args) -> list[Job]:
                     needs = refined
                 checkpoint = (os.path.join(runs, f"{needs}-{dataset}-s{seed}", "checkpoint.pt")
                               if needs else None)
-                chosen = CHOSEN_BUDGETS if args.preset in ("paper", "ladder") else {}
-                n = n or args.budgets.get(name, chosen.get(name, iterations[kind]))
+                n = n or iterations_of(args, name, kind)
                 command = train_command(script, path, seed, n, eval_divisor, eval_episodes, out,
                                         args.extra, checkpoint, world, args.mlp_input)
                 jobs.append(Job(f"{name}-{dataset}-s{seed}", command,
@@ -526,19 +535,27 @@ def verdicts(table, rows=tuple(ROWS)) -> list[str]:
 BUDGET_CANDIDATES, BUDGET_RISE = (10000, 20000, 40000), 0.02  # budget_rule
 
 
-def budget_rule(curves: list, setting: str = "setting_1", candidates: tuple = BUDGET_CANDIDATES,
-                rise: float = BUDGET_RISE) -> int | None:
-    """A row's budget from its seeds' learning curves ([{"iteration": i, setting: success}, ...]
-    each): the smallest N of `candidates` after which the mean success rises by less than `rise`,
-    or by less than 2 standard errors, up to the last candidate (the difference of the last
-    candidate's and N's success, seed by seed). None while a curve lacks a candidate."""
+def budget_rises(curves: list, setting: str = "setting_1",
+                 candidates: tuple = BUDGET_CANDIDATES) -> dict | None:
+    """{N: (mean, standard error)} of the rise of the success from each of `candidates` to the
+    last one (the difference seed by seed) over the seeds' learning curves ([{"iteration": i,
+    setting: success}, ...] each); None while a curve lacks a candidate."""
     at = [{point["iteration"]: point[setting] for point in curve} for curve in curves]
     if not at or any(n not in seed for seed in at for n in candidates):
         return None
-    for n in candidates:
-        mean, se = mean_se([seed[candidates[-1]] - seed[n] for seed in at])
+    return {n: mean_se([seed[candidates[-1]] - seed[n] for seed in at]) for n in candidates}
+
+
+def budget_rule(curves: list, setting: str = "setting_1", candidates: tuple = BUDGET_CANDIDATES,
+                rise: float = BUDGET_RISE) -> int | None:
+    """A row's budget from its seeds' learning curves: the smallest N of `candidates` after which
+    the mean success rises by less than `rise`, or by less than 2 standard errors, up to the last
+    candidate (budget_rises). None while a curve lacks a candidate."""
+    rises = budget_rises(curves, setting, candidates)
+    for n, (mean, se) in (rises or {}).items():
         if mean < rise or mean < 2 * se:
             return n
+    return None
 
 
 def budget_section(table, protocol: str = PROTOCOLS[0]) -> list[str]:
@@ -551,10 +568,8 @@ def budget_section(table, protocol: str = PROTOCOLS[0]) -> list[str]:
             last_two = sorted({p["iteration"] for p in entry["curves"][0]})[-2:]
             points = [mean_se([p["setting_1"] for curve in entry["curves"] for p in curve
                                if p["iteration"] == i]) for i in last_two]
-            at = [{p["iteration"]: p["setting_1"] for p in curve} for curve in entry["curves"]]
-            rises = [mean_se([seed[BUDGET_CANDIDATES[-1]] - seed[c] for seed in at])
-                     for c in BUDGET_CANDIDATES[:-1]]
-            lines.append(f"| {row} | {dataset} | {len(at)} | {n} | " + " | ".join(
+            rises = [budget_rises(entry["curves"])[c] for c in BUDGET_CANDIDATES[:-1]]
+            lines.append(f"| {row} | {dataset} | {len(entry['curves'])} | {n} | " + " | ".join(
                 f"{i}: {m:.3f} +- {se:.3f}" for i, (m, se) in zip(last_two, points)) + " | "
                 + " / ".join(f"{m:+.3f} +- {se:.3f}" for m, se in rises) + " |\n")
     if not lines:
@@ -712,13 +727,11 @@ def option_recovery_section(table, rows: tuple = tuple(ROWS)) -> list[str]:
             "|---|---|---|---|---|\n", *lines]
 
 
-def iterations_line(tables: list[dict], rows: tuple) -> str:
+def iterations_line(table: dict, rows: tuple) -> str:
     """Each row's iterations from its runs' last evaluations (several counts joined by /), in
-    the order of `rows`, from the first of `tables` ({(row, dataset): aggregate's entry}) that
-    has the row."""
+    the order of `rows`, from `table` ({(row, dataset): aggregate's entry})."""
     parts = []
     for row in rows:
-        table = next((t for t in tables if any(key[0] == row for key in t)), {})
         counts = sorted({curve[-1]["iteration"] for (name, _), entry in table.items()
                          if name == row for curve in entry["curves"]})
         if counts:
@@ -762,8 +775,8 @@ def write_report(args: Args, seconds: float) -> str:
                f"seed{'s' if seeds != [1] else ''} per row; MLP input: {args.mlp_input}; "
                f"{invocation}sum of its runs' wall times (the HHIM initialisations included) "
                f"{run_minutes:.1f} min. "
-               + iterations_line([table, aggregate(runs, PROTOCOLS[0], {"HHIM init": "hhim_init"},
-                                                   datasets)],
+               + iterations_line({**table, **aggregate(runs, PROTOCOLS[0],
+                                                       {"HHIM init": "hhim_init"}, datasets)},
                                  (*table_rows(args.world), "HHIM init")))
     best_policy = ("A run's best policy is its evaluation with the highest setting-1 success (ties "
                    "to the later one), with all three settings of that one evaluation")
@@ -943,10 +956,10 @@ def plot(table, paper, results_dir, suffix: str = "", protocol: str = PROTOCOLS[
 
 def list_presets() -> None:
     """Without --preset: what each preset runs and costs, then exit status 2."""
-    chosen = ", ".join(f"{name} {n}" for name, n in CHOSEN_BUDGETS.items())
     lines = [f"  --preset {name:<6} {seeds} seed{'s' if seeds > 1 else ''}, {iterations['flat']} "
              f"iterations (flat rows) / {iterations['hierarchical']} (hierarchical)"
-             + (f", {chosen}" if name in ("paper", "ladder") else "") + f": {PRESET_TIMES[name]}"
+             + "".join(f", {run} {n}" for run, n in chosen_budgets(name).items())
+             + f": {PRESET_TIMES[name]}"
              for name, (seeds, iterations, _, _) in PRESETS.items()]
     print("reproduce.py runs Table 1 (or the data-quality ladder) with a preset; choose one:\n"
           + "\n".join(lines) + "\n  (--table-only rebuilds the tables of finished runs)",
