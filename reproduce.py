@@ -28,7 +28,7 @@ and ladder.png (best policies against each dataset's own success rate) instead o
     python reproduce.py --preset paper --budgets td3_bc 40000 # a row's own iterations
     python reproduce.py --table-only              # rebuild the tables and plots from finished runs
     python reproduce.py --world pointmaze-large --preset quick --seeds 3   # the PointMaze table
-    python reproduce.py --preset ladder           # 5 rows, 6 datasets, 3 seeds (about 13 h)
+    python reproduce.py --preset ladder           # 5 rows, 6 datasets, 3 seeds (about 9 h)
 """
 
 from __future__ import annotations
@@ -117,8 +117,10 @@ PRESET_TIMES = {"quick": "10-30 min, datasets collected included",
                 "smoke": "minutes, most of them collecting the datasets (a check that everything "
                          "runs)",
                 "curves": "several days (4 times the paper preset's iterations, 3 seeds)",
-                "ladder": "about 13 h, 25 h of job time (an estimate: 6 datasets x 3 seeds x 85 min, "
-                          "the 10-seed table's mean job times and IQL's curve runs)"}
+                "ladder": "about 9 h, 17 h of job time beside Table 1's finished runs, whose "
+                          "optimal and mediocre seeds 0-2 it shares (an estimate: 4 datasets x 3 "
+                          "seeds x 85 min, the 10-seed table's mean job times and IQL's curve "
+                          "runs); about 13 h without them"}
 
 
 @dataclass
@@ -135,8 +137,9 @@ class Args:
     4 iterations (a check that everything runs, used by the tests); curves: 3 seeds, 40000
     iterations, an evaluation every 5000, the learning curves that choose each row's budget
     (budget_rule); ladder: the data-quality ladder, 3 seeds of the paper preset's runs of BC VRN,
-    stage 1 w init, HORIBLe-VRN, HBCQ and IQL on every LADDER dataset (about 13 h), reported in
-    ladder.md and ladder.png. Required unless --table-only (which then reads the paper preset's
+    stage 1 w init, HORIBLe-VRN, HBCQ and IQL on every LADDER dataset (about 9 h), reported in
+    ladder.md and ladder.png, in Table 1's folder: its runs on optimal and mediocre are Table 1's
+    seeds 0-2. Required unless --table-only (which then reads the paper preset's
     folder): without it, the presets are listed"""
     seeds: Annotated[int | None, cli.unset("INT")] = None
     """override the preset's number of seeds"""
@@ -146,8 +149,8 @@ class Args:
     and HORIBLe-VRN; no paper values)"""
     results: Annotated[str | None, cli.unset("PATH")] = None
     """results folder: runs/ (one folder per job), table1.md (ladder.md), plots (default: results
-    for the paper preset, results/PRESET for another, so presets never mix; under results/WORLD
-    in another world)"""
+    for the paper and ladder presets, whose runs are the same commands, results/PRESET for
+    another, so that presets of other runs never mix; under results/WORLD in another world)"""
     data_dir: str = "."
     """where the datasets are (collected there when missing): NAME.npz for each of --datasets,
     or WORLD-optimal.npz and WORLD-mediocre.npz in another world"""
@@ -199,6 +202,12 @@ def iterations_of(args: Args, name: str, kind: str) -> int:
     """A run's iterations: its --budgets, else its chosen_budgets, else the preset's of its kind."""
     return args.budgets.get(name, chosen_budgets(args.preset).get(
         name, PRESETS[args.preset or "paper"][1][kind]))
+
+
+def report_seeds(args: Args) -> int | None:
+    """The seeds a report shows, 0 to this - 1: --seeds, else the preset's (None: every finished
+    seed). The ladder's optimal and mediocre cells are so Table 1's seeds 0-2 alone."""
+    return args.seeds or (PRESETS[args.preset][0] if args.preset else None)
 
 
 def refined_run(args: Args) -> str:
@@ -467,26 +476,28 @@ def mean_se(values) -> tuple[float, float]:
 
 
 def aggregate(runs_dir: str, protocol: str = PROTOCOLS[0], names: dict | None = None,
-              datasets: tuple = DATASETS) -> dict:
-    """{(row, dataset): {"best"|"last": {setting: (mean, se)}, "seeds": n, "by_seed": {seed:
-    that run's figures}, "curves": [...]}}
+              datasets: tuple = DATASETS, seeds: int | None = None) -> dict:
+    """{(row, dataset): {"best"|"last": {setting: (mean, se)}, "seeds": n, "wall_time_s": the
+    runs' sum, "by_seed": {seed: that run's figures}, "curves": [...]}}
     under evaluation `protocol`, for each of `datasets`; a curve is [{"iteration": i, setting:
-    success}, ...]. `names` {row: run name}: the rows (default: ROWS). A run whose results.json
-    load_results refuses is left out (write_report names it)."""
+    success}, ...]. `names` {row: run name}: the rows (default: ROWS); `seeds`: only the runs of
+    seeds 0 to seeds - 1 (default: every seed). A run whose results.json load_results refuses is
+    left out (write_report names it)."""
     table = {}
     finished = {os.path.basename(os.path.dirname(path)): results
                 for path, results, _ in run_results(runs_dir) if results is not None}
     for row, name in (names or {row: name for row, (name, *_rest) in ROWS.items()}).items():
         for dataset in datasets:
             prefix = f"{name}-{dataset}-s"
-            by_seed = {folder[len(prefix):]: results for folder, results in finished.items()
-                       if folder.startswith(prefix)}
+            by_seed = {seed: results for folder, results in finished.items()
+                       if folder.startswith(prefix) and (seed := folder[len(prefix):]).isdigit()
+                       and (seeds is None or int(seed) < seeds)}
             if by_seed:
                 results = list(by_seed.values())
                 table[row, dataset] = {
                     kind: {s: mean_se([r[protocol][kind][s] for r in results]) for s in SETTINGS}
                     for kind in ("best", "last")} | {
-                    "seeds": len(results),
+                    "seeds": len(results), "wall_time_s": sum(r["wall_time_s"] for r in results),
                     "by_seed": {seed: r[protocol] for seed, r in by_seed.items()},
                     "curves": [[{"iteration": p["iteration"], **p[protocol]} for p in r["curve"]]
                                for r in results],
@@ -747,14 +758,19 @@ def write_report(args: Args, seconds: float) -> str:
     for path, _, problem in finished:
         if problem:
             print(f"damaged: {path} {problem}; left out of the table", file=sys.stderr)
-    datasets = chosen_datasets(args)
-    tables = {protocol: aggregate(runs, protocol, datasets=datasets) for protocol in PROTOCOLS}
+    datasets, seed_count = chosen_datasets(args), report_seeds(args)
+    names = ({row: ROWS[row][0] for row in table_rows(args.world)  # the ladder's rows alone
+              if ROWS[row][0] in chosen_runs(args)} if is_ladder_report(args) else None)
+    tables = {protocol: aggregate(runs, protocol, names, datasets, seed_count)
+              for protocol in PROTOCOLS}
     table = tables[PROTOCOLS[0]]
     refined = refined_run(args)
-    starts = {protocol: tables[protocol] if refined == "stage1_init"  # what stage 2 refines
-              else {**tables[protocol],
-                    **aggregate(runs, protocol, {"Stage 1, w init": refined}, datasets)}
+    refined_tables = {protocol: {} if refined == "stage1_init" else aggregate(
+        runs, protocol, {"Stage 1, w init": refined}, datasets, seed_count)
+        for protocol in PROTOCOLS}
+    starts = {protocol: {**tables[protocol], **refined_tables[protocol]}  # what stage 2 refines
               for protocol in PROTOCOLS}
+    inits = aggregate(runs, PROTOCOLS[0], {"HHIM init": "hhim_init"}, datasets, seed_count)
     own_world = args.world == worlds.DEFAULT_WORLD
     seeds = sorted({v["seeds"] for v in table.values()}) or [0]
     world = "" if own_world else f" --world {args.world}"
@@ -768,16 +784,16 @@ def write_report(args: Args, seconds: float) -> str:
                + (f" --mlp-input {args.mlp_input}" if args.mlp_input != "relative" else "") + "`"
                + (" (the tables rebuilt from its finished runs by --table-only)"
                   if args.table_only else ""))
-    run_minutes = sum(results["wall_time_s"] for _, results, _ in finished if results) / 60
+    run_minutes = sum(entry["wall_time_s"] for runs_shown in (table, refined_tables[PROTOCOLS[0]],
+                                                              inits)
+                      for entry in runs_shown.values()) / 60
     invocation = "" if args.table_only else (f"this invocation: {seconds / 60:.1f} min on "
                                              f"{os.cpu_count()} CPU cores, no GPU used; ")
     summary = (f"Command: {command}; {'/'.join(map(str, seeds))} "
                f"seed{'s' if seeds != [1] else ''} per row; MLP input: {args.mlp_input}; "
                f"{invocation}sum of its runs' wall times (the HHIM initialisations included) "
                f"{run_minutes:.1f} min. "
-               + iterations_line({**table, **aggregate(runs, PROTOCOLS[0],
-                                                       {"HHIM init": "hhim_init"}, datasets)},
-                                 (*table_rows(args.world), "HHIM init")))
+               + iterations_line({**table, **inits}, (*table_rows(args.world), "HHIM init")))
     best_policy = ("A run's best policy is its evaluation with the highest setting-1 success (ties "
                    "to the later one), with all three settings of that one evaluation")
     protocols = ("Two evaluation protocols, each with its own best policy: \"sampled\" (the "
@@ -989,7 +1005,8 @@ def main(args: Args) -> None:
     if args.results is None:
         args.results = os.path.join("results",
                                     *([] if args.world == worlds.DEFAULT_WORLD else [args.world]),
-                                    *([] if args.preset in (None, "paper") else [args.preset]))
+                                    *([] if args.preset in (None, "paper", "ladder")
+                                      else [args.preset]))
     cli.check_writable(args.results, "--results", folder=True)
     if args.table_only and not aggregate(os.path.join(args.results, "runs"),
                                          datasets=chosen_datasets(args)):

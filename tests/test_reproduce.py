@@ -653,6 +653,34 @@ def test_the_ladder_report_reads_the_datasets_success_and_pairs_stage_2_by_seed(
     assert reproduce.dataset_success(str(data_dir / "optimal-hl0.25.npz")) is None
 
 
+def test_the_ladder_shares_table_1s_folder_and_shows_its_seeds_0_to_2(tmp_path, monkeypatch,
+                                                                     capsys):
+    """The ladder preset's optimal and mediocre runs are the paper preset's: in Table 1's
+    folder they are done already, and its report shows their first 3 seeds and sums their times."""
+    monkeypatch.chdir(tmp_path)
+    runs = tmp_path / "results" / "runs"
+    for seed in range(5):  # Table 1's seeds
+        _fake_run(runs, "bc_vrn", "optimal", seed, [0.1 * seed] * 3, [0.0] * 3)
+    _fake_run(runs, "bc", "optimal", 0, [0.9] * 3, [0.9] * 3)  # a row the ladder has not
+    _fake_run(runs, "bc_vrn", "optimal-s0-copy", 0, [0.9] * 3, [0.9] * 3)  # no seed number
+    reproduce.main(reproduce.Args(preset="ladder", table_only=True))
+    report = (tmp_path / "results" / "ladder.md").read_text()
+    assert "ladder` (the tables rebuilt from its finished runs by --table-only); 3 seeds" in report
+    assert "(the HHIM initialisations included) 3.0 min." in report  # 3 runs of 60 s each
+    assert "| optimal | - | 0.100 +- 0.058 | 0.100 +- 0.058 | - |" in report
+    assert not (tmp_path / "results" / "table1.md").exists()
+    table = reproduce.aggregate(str(runs), datasets=("optimal",))
+    assert table["BC VRN", "optimal"]["seeds"] == 5  # every seed without a cap
+    assert table["BC VRN", "optimal"]["wall_time_s"] == 300.0
+    jobs = reproduce.build_jobs(reproduce.Args(preset="ladder", results="results", data_dir="."))
+    paper = {job.name: job.command for job in reproduce.build_jobs(
+        reproduce.Args(preset="paper", results="results", data_dir="."))}
+    shared = [job for job in jobs if job.name in paper]
+    assert len(shared) == 3 * 2 * 6 + 2  # 3 seeds x 2 datasets x 6 runs, and both datasets
+    assert all(job.command == paper[job.name] for job in shared)
+    capsys.readouterr()
+
+
 def test_a_finished_run_without_the_checkpoint_a_job_needs_runs_again(tmp_path, capsys):
     """Table 1's runs keep results.json, not checkpoint.pt: stage 2 on them needs stage 1 w init
     again, and that run its HHIM init, unless their checkpoints are there."""
