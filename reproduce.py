@@ -958,12 +958,15 @@ def plot(table, paper, results_dir, suffix: str = "", protocol: str = PROTOCOLS[
             values = np.array([[p[setting] for p in c[:len(steps)]] for c in curves])
             mean = values.mean(axis=0)
             se = values.std(axis=0, ddof=1) / np.sqrt(len(values)) if len(values) > 1 else 0 * mean
-            line, = axes[d, s].plot(steps, mean, marker="o", label=row)
-            axes[d, s].fill_between(steps, mean - se, mean + se, color=line.get_color(), alpha=0.2)
+            color = f"C{list(ROWS).index(row) % 10}"  # a row's colour in every panel
+            axes[d, s].plot(steps, mean, marker="o", label=row, color=color)
+            axes[d, s].fill_between(steps, mean - se, mean + se, color=color, alpha=0.2)
             if budget is not None and s == 0:  # the budget chosen on setting 1 (budget_rule)
-                axes[d, s].axvline(budget, color=line.get_color(), ls=":", lw=1)
+                axes[d, s].axvline(budget, color=color, ls=":", lw=1)
             axes[d, s].set_title(f"{dataset}, setting {s + 1} ({protocol})")
-    axes[0, 0].legend(fontsize=7)
+    legend = {label: handle for ax in axes.flat  # every row, whichever panels it has
+              for handle, label in zip(*ax.get_legend_handles_labels())}
+    axes[0, 0].legend(legend.values(), legend.keys(), fontsize=7)
     axes[1, 1].set_xlabel("iteration")
     fig.tight_layout()
     fig.savefig(os.path.join(results_dir, f"curves{suffix}.png"), dpi=100)
