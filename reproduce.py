@@ -205,8 +205,9 @@ def iterations_of(args: Args, name: str, kind: str) -> int:
 
 
 def report_seeds(args: Args) -> int | None:
-    """The seeds a report shows, 0 to this - 1: --seeds, else the preset's (None: every finished
-    seed). The ladder's optimal and mediocre cells are so Table 1's seeds 0-2 alone."""
+    """The seeds that run and that a report shows, 0 to this - 1: --seeds, else the preset's
+    (None, without a preset: every finished seed). The ladder's optimal and mediocre cells are so
+    Table 1's seeds 0-2 alone."""
     return args.seeds or (PRESETS[args.preset][0] if args.preset else None)
 
 
@@ -266,8 +267,8 @@ def build_jobs(args: Args) -> list[Job]:
     iterations), the stage 1 w init run of --refine-from when it is one of its own, and every
     chosen row; a row runs its --budgets, else (paper and ladder presets) its CHOSEN_BUDGETS,
     else the preset's iterations of its kind."""
-    seeds, _, eval_divisor, eval_episodes = PRESETS[args.preset]
-    seeds = args.seeds or seeds
+    _, _, eval_divisor, eval_episodes = PRESETS[args.preset]
+    seeds = report_seeds(args)
     runs = os.path.join(args.results, "runs")
     paths = dataset_paths(args)
     world = [] if args.world == worlds.DEFAULT_WORLD else ["--world", args.world]
