@@ -157,8 +157,10 @@ class Args:
     datasets: Annotated[list[str], cli.unset("[NAME [NAME ...]]")] = field(default_factory=list)
     """run and report on these datasets: optimal, optimal-hl0.1, optimal-hl0.25, optimal-hl0.5
     (the optimal collector with that --hl-epsilon), optimal-ll1.0625 (with that --ll-noise),
-    mediocre (default: optimal and mediocre; with --preset ladder, all six). Other than optimal
-    and mediocre, the report is ladder.md and ladder.png, not table1.md; PointMazeNav-v0 only"""
+    mediocre (default: optimal and mediocre; with --preset ladder, all six). With any but optimal
+    and mediocre, the report is ladder.md and ladder.png; else table1.md, which shows both of them
+    (a run split by dataset, one part after the other, gives the whole table); PointMazeNav-v0
+    only"""
     workers: int = max(1, len(os.sched_getaffinity(0)))
     """jobs run in parallel on this machine, each with torch limited to one thread"""
     dask: Annotated[str | None, cli.unset("ADDRESS")] = None
@@ -244,9 +246,10 @@ def dataset_paths(args: Args) -> dict[str, str]:
 
 
 def is_ladder_report(args: Args) -> bool:
-    """Whether the report is ladder.md and ladder.png (the ladder preset, or datasets other than
-    Table 1's two) instead of table1.md and its plots."""
-    return args.preset == "ladder" or chosen_datasets(args) != DATASETS
+    """Whether the report is ladder.md and ladder.png (the ladder preset, or a dataset other than
+    Table 1's two) instead of table1.md and its plots, which show both of Table 1's datasets
+    whichever of them --datasets ran."""
+    return args.preset == "ladder" or not set(chosen_datasets(args)) <= set(DATASETS)
 
 
 def train_command(script: list, dataset: str, seed: int, iterations: int, eval_divisor: int,
@@ -759,9 +762,10 @@ def write_report(args: Args, seconds: float) -> str:
     for path, _, problem in finished:
         if problem:
             print(f"damaged: {path} {problem}; left out of the table", file=sys.stderr)
-    datasets, seed_count = chosen_datasets(args), report_seeds(args)
+    ladder = is_ladder_report(args)
+    datasets, seed_count = chosen_datasets(args) if ladder else DATASETS, report_seeds(args)
     names = ({row: ROWS[row][0] for row in table_rows(args.world)  # the ladder's rows alone
-              if ROWS[row][0] in chosen_runs(args)} if is_ladder_report(args) else None)
+              if ROWS[row][0] in chosen_runs(args)} if ladder else None)
     tables = {protocol: aggregate(runs, protocol, names, datasets, seed_count)
               for protocol in PROTOCOLS}
     table = tables[PROTOCOLS[0]]
@@ -777,7 +781,7 @@ def write_report(args: Args, seconds: float) -> str:
     world = "" if own_world else f" --world {args.world}"
     command = (f"`python reproduce.py{world}" + (f" --preset {args.preset}" if args.preset else "")
                + (f" --seeds {args.seeds}" if args.seeds else "")
-               + (f" --datasets {' '.join(args.datasets)}" if args.datasets else "")
+               + (f" --datasets {' '.join(args.datasets)}" if args.datasets and ladder else "")
                + (f" --rows {' '.join(args.rows)}" if args.rows else "")
                + (" --budgets " + " ".join(f"{name} {n}" for name, n in args.budgets.items())
                   if args.budgets else "")
@@ -801,7 +805,7 @@ def write_report(args: Args, seconds: float) -> str:
                  "headline), the Gaussian policies' actions sampled from the learned Gaussian; "
                  "\"mean\", their means. The HL acts by its argmax and TD3+BC's actor is "
                  "deterministic under both.")
-    if is_ladder_report(args):
+    if ladder:
         return write_ladder(args, tables, starts, f"{summary} Cells: mean +- standard error over "
                             f"seeds of the best policies' success rates in settings 1 and 3; "
                             f"data: the dataset's own success rate (the share of its episodes "

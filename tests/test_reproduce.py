@@ -610,6 +610,24 @@ def test_datasets_of_no_ladder_or_in_another_world_are_refused(tmp_path, capsys)
     assert os.listdir(tmp_path) == []
 
 
+def test_a_table_run_split_by_dataset_reports_both_datasets_in_table1(tmp_path):
+    """--datasets optimal alone (one part of a table run split over machines) rebuilds table1.md
+    from every finished run of both datasets, not a ladder report of one."""
+    runs = tmp_path / "runs"
+    for seed, (optimal, mediocre) in enumerate([(0.9, 0.3), (0.7, 0.5)]):
+        _fake_run(runs, "bc", "optimal", seed, [optimal] * 3, [optimal] * 3)
+        _fake_run(runs, "bc", "mediocre", seed, [mediocre] * 3, [mediocre] * 3)
+    args = reproduce.Args(preset="paper", results=str(tmp_path), table_only=True,
+                          datasets=["optimal"], rows=["bc"])
+    assert not reproduce.is_ladder_report(args)
+    report = reproduce.write_report(args, 0.0)
+    assert (tmp_path / "table1.md").exists() and not (tmp_path / "ladder.md").exists()
+    assert "Command: `python reproduce.py --preset paper --rows bc` (the tables" in report
+    bc = next(line for line in report.split('## Protocol "mean"')[0].splitlines()
+              if line.startswith("| BC |"))
+    assert "0.800 +- 0.100" in bc and "0.400 +- 0.100" in bc  # optimal's and mediocre's cells
+
+
 def test_the_ladder_report_reads_the_datasets_success_and_pairs_stage_2_by_seed(tmp_path, capsys):
     data_dir, results = tmp_path / "data", tmp_path / "results"
     data_dir.mkdir()
