@@ -16,13 +16,14 @@ protocol, the headline ("sampled") first, each with its fidelity figures and ver
 the rows whose curves reach 40000 iterations, the budget that `budget_rule` chooses on them.
 `--world pointmaze-large` (or medium, umaze) makes the same table in a Gymnasium-Robotics PointMaze
 world, on datasets collected there, for the rows of WORLD_ROWS and without the paper's values.
-`--preset ladder` (or `--datasets NAME ...`) runs the rows on the data-quality ladder, the datasets
-of LADDER (the optimal collector with HL or LL noise, and the mediocre one), and writes ladder.md
-and ladder.png (best policies against each dataset's own success rate) instead of table1.md.
+`--preset ladder` (or `--datasets NAME ...` naming one of them) runs the rows on the data-quality
+ladder, the datasets of LADDER (the optimal collector with HL or LL noise, and the mediocre one),
+and writes ladder.md and ladder.png (best policies against each dataset's own success rate)
+instead of table1.md.
 
     python reproduce.py                           # lists the presets with their times, runs none
     python reproduce.py --preset quick            # all rows, 1 seed, short runs (10-30 min, 2 cores)
-    python reproduce.py --preset paper            # 10 seeds, Table 1's iterations (about 23 h)
+    python reproduce.py --preset paper            # 10 seeds, Table 1's iterations (about 24 h)
     python reproduce.py --preset curves           # 3 seeds to 40000: the curves that choose budgets
     python reproduce.py --preset curves --refine-from 20000   # stage 2 and HBCQ refine that run
     python reproduce.py --preset paper --budgets td3_bc 40000 # a row's own iterations
@@ -109,11 +110,11 @@ PRESETS["ladder"] = (3, *PRESETS["paper"][1:])  # the LADDER datasets, as the pa
 # the iterations of the rows whose budget `budget_rule` chose on the curves preset's runs, where it
 # is not the paper preset's (docs/results.md, "Budgets: the learning curves"); the paper and ladder
 # presets run them, --budgets overrides them
-CHOSEN_BUDGETS = {"td3_bc": 20000, "iql": 40000}
+CHOSEN_BUDGETS = {"td3_bc": 20000, "horible_vrn": 20000, "iql": 40000}
 # what each preset costs on a 2-core CPU, two jobs at a time (docs/benchmarks.md)
 PRESET_TIMES = {"quick": "10-30 min, datasets collected included",
-                "paper": "about 23 h (40.7 h of job time before the IQL row, whose 20 runs add "
-                         "about 5 h)",
+                "paper": "about 24 h (40.7 h of job time before the IQL row, whose 20 runs add "
+                         "about 5 h, and stage 2 at 20000 iterations, about 2.6 h more)",
                 "smoke": "minutes, most of them collecting the datasets (a check that everything "
                          "runs)",
                 "curves": "several days (4 times the paper preset's iterations, 3 seeds)",
@@ -132,8 +133,8 @@ class Args:
     """quick: 1 seed, short runs (1000 iterations flat, 750 hierarchical), one evaluation at the end
     with 5 episodes per layout (10-30 min on 2 cores); paper: 10 seeds, 10000 iterations per row
     (the paper's N_iter for BC, BC VRN, HHIM and stage 1; the paper gives none for stage 2 and
-    HBCQ), TD3+BC 20000 and IQL 40000 (their curves' budgets, CHOSEN_BUDGETS), and 2500 for the
-    HHIM initialisation of stage 1 w init (about 23 h); smoke:
+    HBCQ), TD3+BC and stage 2 (HORIBLe-VRN) 20000 and IQL 40000 (their curves' budgets,
+    CHOSEN_BUDGETS), and 2500 for the HHIM initialisation of stage 1 w init (about 24 h); smoke:
     4 iterations (a check that everything runs, used by the tests); curves: 3 seeds, 40000
     iterations, an evaluation every 5000, the learning curves that choose each row's budget
     (budget_rule); ladder: the data-quality ladder, 3 seeds of the paper preset's runs of BC VRN,
