@@ -12,8 +12,9 @@ refused before anything runs.
 Jobs run in local processes (`--workers`), or on a Dask cluster (`--dask ADDRESS`,
 `pip install -e ".[cluster]"`; the results folder must then be on a filesystem the workers share).
 Every evaluation runs both protocols (evaluation.PROTOCOLS); table1.md holds one Table 1 per
-protocol, the headline ("sampled") first, each with its fidelity figures and verdicts, and, for
-the rows whose curves reach 40000 iterations, the budget that `budget_rule` chooses on them.
+protocol, the headline ("sampled") first, each with its fidelity figures and verdicts, and, in
+the curves preset, for the rows whose curves reach 40000 iterations, the budget that
+`budget_rule` chooses on them.
 `--world pointmaze-large` (or medium, umaze) makes the same table in a Gymnasium-Robotics PointMaze
 world, on datasets collected there, for the rows of WORLD_ROWS and without the paper's values.
 `--preset ladder` (or `--datasets NAME ...` naming one of them) runs the rows on the data-quality
@@ -836,7 +837,8 @@ def write_report(args: Args, seconds: float) -> str:
     for protocol in PROTOCOLS:
         text += protocol_section(tables[protocol], paper, protocol, table_rows(args.world))
         text += refinement_section(starts[protocol], protocol)
-    text += budget_section(table)
+    if args.preset == "curves":  # the rule reads the curve runs, not Table 1's four evaluations
+        text += budget_section(table)
     text += option_recovery_section(table, table_rows(args.world))
     others = ", ".join(f"`table1_{p}.png`, `curves_{p}.png` ({p})" for p in PROTOCOLS[1:])
     text.append(f"\nPlots: `table1.png` and `curves.png` ({PROTOCOLS[0]}: best policies, success "

@@ -506,8 +506,12 @@ def test_the_budget_table_lists_the_rows_whose_curves_reach_40000(tmp_path):
     assert ("| ORL | optimal | 3 | 40000 | 35000: 0.700 +- 0.000 | 40000: 0.800 +- 0.000 | "
             "+0.600 +- 0.000 / +0.400 +- 0.000 |") in section
     assert "| BC |" not in section
-    report = reproduce.write_report(reproduce.Args(results=str(tmp_path), table_only=True), 0.0)
+    report = reproduce.write_report(reproduce.Args(preset="curves", results=str(tmp_path),
+                                                   table_only=True), 0.0)
     assert "## Budgets (sampled, setting 1)" in report and (tmp_path / "curves.png").exists()
+    table = reproduce.write_report(reproduce.Args(preset="paper", results=str(tmp_path),
+                                                  table_only=True), 0.0)
+    assert "## Budgets" not in table  # Table 1's runs evaluate 4 times: not the rule's curves
 
 
 def test_rows_runs_those_rows_with_the_runs_they_need(capsys):
