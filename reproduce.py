@@ -224,8 +224,8 @@ def refined_run(args: Args) -> str:
 
 
 def chosen_datasets(args: Args) -> tuple:
-    """The datasets that the jobs run on and the report shows, in LADDER's order: --datasets,
-    else every LADDER dataset for the ladder preset, else Table 1's."""
+    """The datasets that the jobs run on (and a ladder report shows), in LADDER's order:
+    --datasets, else every LADDER dataset for the ladder preset, else Table 1's."""
     if args.datasets:
         return tuple(name for name in LADDER if name in args.datasets)
     return tuple(LADDER) if args.preset == "ladder" else DATASETS
@@ -765,7 +765,8 @@ def write_report(args: Args, seconds: float) -> str:
         if problem:
             print(f"damaged: {path} {problem}; left out of the table", file=sys.stderr)
     ladder = is_ladder_report(args)
-    datasets, seed_count = chosen_datasets(args) if ladder else DATASETS, report_seeds(args)
+    datasets = chosen_datasets(args) if ladder else DATASETS  # a table shows both, whichever ran
+    seed_count = report_seeds(args)
     names = ({row: ROWS[row][0] for row in table_rows(args.world)  # the ladder's rows alone
               if ROWS[row][0] in chosen_runs(args)} if ladder else None)
     tables = {protocol: aggregate(runs, protocol, names, datasets, seed_count)
