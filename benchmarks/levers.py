@@ -16,8 +16,7 @@ resumes where it stopped, and `RESULTS/levers.md` is rebuilt from the finished r
 evaluates four times (at N/4, N/2, 3N/4, N) with 10 episodes per layout, as Table 1's runs.
 
     python benchmarks/levers.py alpha --iterations 40000
-    python benchmarks/levers.py tau --iterations 20000 \
-        --stage1-runs results/curves/runs --stage1-name stage1_init_n10000
+    python benchmarks/levers.py tau --iterations 20000
 """
 
 from __future__ import annotations
@@ -59,9 +58,9 @@ class Args:
     """folder of the runs (runs/) and of levers.md (default: results/levers/LEVER)"""
     data_dir: str = "."
     """where optimal.npz and mediocre.npz are (python collect_data.py --quality Q makes them)"""
-    stage1_runs: str = "results/curves/runs"
+    stage1_runs: str = "results/rerun/runs"
     """tau: the runs folder of the stage 1 w init runs refined (NAME-mediocre-sSEED/checkpoint.pt
-    and results.json each)"""
+    and results.json each; the default holds seeds 0-2 of Table 1's, at 10000 iterations)"""
     stage1_name: str = "stage1_init"
     """tau: the run name of those runs (stage1_init, or stage1_init_nN for reproduce.py's
     --refine-from N)"""
