@@ -106,10 +106,11 @@ def finished(args: Args) -> dict:
 
 
 def cell(values) -> str:
+    """Mean +- standard error; the value alone for one seed (it has no standard error)."""
     if not values:
         return "-"
     mean, se = reproduce.mean_se(values)
-    return f"{mean:.3f} +- {se:.3f}"
+    return f"{mean:.3f}" if len(values) == 1 else f"{mean:.3f} +- {se:.3f}"
 
 
 def alpha_report(args: Args, runs: dict) -> list[str]:

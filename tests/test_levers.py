@@ -80,3 +80,9 @@ def test_a_missing_stage_1_run_is_a_one_line_error(tmp_path, capsys):
     assert capsys.readouterr().err.strip().endswith(
         "stage1_init-mediocre-s0/checkpoint.pt: no such file; run stage 1 w init first "
         "(reproduce.py --rows stage1_init, or --refine-from N)")
+
+
+def test_a_cell_of_one_seed_shows_no_standard_error():
+    assert levers.cell([0.5]) == "0.500"
+    assert levers.cell([0.4, 0.6]) == "0.500 +- 0.100"
+    assert levers.cell([]) == "-"
