@@ -514,16 +514,20 @@ def aggregate(runs_dir: str, protocol: str = PROTOCOLS[0], names: dict | None = 
     return table
 
 
-def compare(table, a, b, dataset, setting) -> str:
-    """Is row a better than row b (best policies)? The difference with its standard error."""
+def compare(table, a, b, dataset, setting, policies: tuple = ("best",)) -> str:
+    """Is row a better than row b? The difference of their means under each of `policies` ("best",
+    "last") with its standard error, each named when there are several."""
     if (a, dataset) not in table or (b, dataset) not in table:
         return f"{a} vs {b} ({dataset}, {setting}): missing runs"
-    (ma, sa), (mb, sb) = table[a, dataset]["best"][setting], table[b, dataset]["best"][setting]
-    diff, se = ma - mb, float(np.hypot(sa, sb))
-    where = f"{a} - {b} ({dataset}, {setting[-1]})"
-    if min(table[a, dataset]["seeds"], table[b, dataset]["seeds"]) < 2:
-        return f"{where}: {diff:+.3f}, one seed only: no standard error, no verdict"
-    return f"{where}: {significance(diff, se)}"
+    one_seed = min(table[a, dataset]["seeds"], table[b, dataset]["seeds"]) < 2
+    differences = []
+    for policy in policies:
+        (ma, sa), (mb, sb) = (table[row, dataset][policy][setting] for row in (a, b))
+        diff, se = ma - mb, float(np.hypot(sa, sb))
+        text = (f"{diff:+.3f}, one seed only: no standard error, no verdict" if one_seed
+                else significance(diff, se))
+        differences.append(text if len(policies) == 1 else f"{policy} {text}")
+    return f"{a} - {b} ({dataset}, {setting[-1]}): {'; '.join(differences)}"
 
 
 def significance(diff: float, se: float) -> str:
@@ -534,17 +538,18 @@ def significance(diff: float, se: float) -> str:
     return f"{diff:+.3f} +- {se:.3f}: {verdict}"
 
 
-def verdicts(table, rows=tuple(ROWS)) -> list[str]:
-    """H.1-3 (Sect. 1, 5.4) as comparisons of the best policies; 'holds' = difference > 2 SE;
+def verdicts(table, rows=tuple(ROWS), policies: tuple = ("best",)) -> list[str]:
+    """H.1-3 (Sect. 1, 5.4) as comparisons of the `policies`' means; 'holds' = difference > 2 SE;
     only the comparisons between `rows` (the rows of the table's world)."""
     lines = ["H.1 (BC VRN generalises better than BC):"]
-    lines += [compare(table, "BC VRN", "BC", d, s) for d in DATASETS for s in SETTINGS[1:]]
+    lines += [compare(table, "BC VRN", "BC", d, s, policies)
+              for d in DATASETS for s in SETTINGS[1:]]
     lines += ["H.2 (stage 1 w init beats HHIM and BC VRN on settings 2, 3):"]
-    lines += [compare(table, "Stage 1, w init", b, d, s)
+    lines += [compare(table, "Stage 1, w init", b, d, s, policies)
               for b in ("HHIM", "BC VRN") for d in DATASETS for s in SETTINGS[1:]]
     lines += ["H.3 (stage 2 improves on stage 1 w init on mediocre data; HBCQ is worse):"
               if "HBCQ" in rows else "H.3 (stage 2 improves on stage 1 w init on mediocre data):"]
-    lines += [compare(table, "HORIBLe-VRN", b, "mediocre", s)
+    lines += [compare(table, "HORIBLe-VRN", b, "mediocre", s, policies)
               for b in ("Stage 1, w init", "HBCQ") if b in rows for s in SETTINGS]
     return lines
 
@@ -605,8 +610,8 @@ def budget_section(table, protocol: str = PROTOCOLS[0]) -> list[str]:
 FAR = 0.15  # a row this far from the paper in most of its columns gets a row ablation
 
 
-def fidelity(table, paper) -> dict:
-    """How close the best policies' means are to the paper's Table 1: the cells within 0.10 of
+def fidelity(table, paper, policy: str = "best") -> dict:
+    """How close the `policy` ("best", "last") means are to the paper's Table 1: the cells within 0.10 of
     the paper's value, the mean absolute deviation, and the fraction of row orderings as in the
     paper (in every column, the pairs of rows whose paper values differ by more than 0.05; a tie
     of ours counts as a different ordering); per row, ours minus the paper's in each column
@@ -616,7 +621,7 @@ def fidelity(table, paper) -> dict:
     signed = {row: [None] * (len(DATASETS) * len(SETTINGS)) for row in ROWS if row in paper}
     for d, dataset in enumerate(DATASETS):
         for s, setting in enumerate(SETTINGS):
-            column = {row: (table[row, dataset]["best"][setting][0], paper[row][3 * d + s][0])
+            column = {row: (table[row, dataset][policy][setting][0], paper[row][3 * d + s][0])
                       for row in signed if (row, dataset) in table}
             for row, (ours, theirs) in column.items():
                 signed[row][3 * d + s] = ours - theirs
@@ -636,8 +641,8 @@ def fidelity(table, paper) -> dict:
 
 
 def protocol_section(table, paper, protocol: str, rows: tuple = tuple(ROWS)) -> list[str]:
-    """The Table 1 of one evaluation protocol: best and last policies of `rows`, fidelity,
-    verdicts; with `paper` None (another world), no paper values and no fidelity."""
+    """The Table 1 of one evaluation protocol: best and last policies of `rows`, fidelity and
+    verdicts of both; with `paper` None (another world), no paper values and no fidelity."""
     header = ("| row | " + " | ".join(f"{d} {s[-1]}" for d in DATASETS for s in SETTINGS) + " |\n"
               + "|---" * 7 + "|\n")
     headline = " (the headline)" if protocol == PROTOCOLS[0] else ""
@@ -661,7 +666,7 @@ def protocol_section(table, paper, protocol: str, rows: tuple = tuple(ROWS)) -> 
             text.append(f"\nBeyond the paper (no paper value, not in the fidelity figures): "
                         f"{', '.join(beyond)}.\n")
     if paper:
-        figures = fidelity(table, paper)
+        figures, last = fidelity(table, paper), fidelity(table, paper, "last")
         text.append(f"\n### Fidelity to the paper ({protocol}, best policies' means)\n\n"
                     f"- cells within 0.10 of the paper's value: {figures['within_0.10']}/"
                     f"{figures['cells']}\n"
@@ -671,16 +676,20 @@ def protocol_section(table, paper, protocol: str, rows: tuple = tuple(ROWS)) -> 
                     f"{figures['pairs']} pairs of rows whose paper values differ by more than "
                     f"0.05, within a column)\n"
                     f"- rows more than {FAR} from the paper in most of their columns: "
-                    f"{', '.join(figures['far_rows']) or 'none'}\n\n"
+                    f"{', '.join(figures['far_rows']) or 'none'}\n"
+                    f"- the same figures for the last policies' means: {last['within_0.10']}/"
+                    f"{last['cells']} cells, deviation {last['mean_absolute_deviation']:.3f}, "
+                    f"orderings {last['orderings']:.2f}; rows far: "
+                    f"{', '.join(last['far_rows']) or 'none'}\n\n"
                     f"Ours minus the paper's, settings 1 / 2 / 3:\n\n"
                     f"| row | optimal | mediocre |\n|---|---|---|\n")
         for row in (row for row in rows if row in figures["signed"]):
             values = [f"{v:+.2f}" if v is not None else "-" for v in figures["signed"][row]]
             text.append(f"| {row} | {' / '.join(values[:3])} | {' / '.join(values[3:])} |\n")
-    text.append(f"\n### Hypotheses ({protocol}, best policies; 'holds' = difference > 2 "
-                f"standard errors)\n\n")
+    text.append(f"\n### Hypotheses ({protocol}, best and last policies; 'holds' = difference "
+                f"> 2 standard errors)\n\n")
     text += [f"- {line}\n" if not line.startswith("H.") else f"\n{line}\n\n"
-             for line in verdicts(table, rows)]
+             for line in verdicts(table, rows, ("best", "last"))]
     return text
 
 

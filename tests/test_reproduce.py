@@ -124,6 +124,9 @@ def test_table_and_verdicts_are_computed_from_the_runs(tmp_path):
     assert mean["BC VRN", "optimal"]["best"]["setting_3"] == pytest.approx((0.425, 0.025))
     line = reproduce.compare(table, "BC VRN", "BC", "optimal", "setting_3")
     assert "+0.600 +- 0.071: holds" in line
+    both = reproduce.compare(table, "BC VRN", "BC", "optimal", "setting_3", ("best", "last"))
+    assert both == ("BC VRN - BC (optimal, 3): best +0.600 +- 0.071: holds; "
+                    "last +0.500 +- 0.071: holds")  # last: 0.75 - 0.25
     assert "missing runs" in reproduce.compare(table, "HHIM", "BC", "optimal", "setting_3")
     _fake_run(runs, "hhim", "optimal", 0, [0.5] * 3, [0.5] * 3)
     table = reproduce.aggregate(str(runs))
@@ -292,6 +295,12 @@ def test_fidelity_figures_against_a_hand_made_table():
     assert figures["far_rows"] == []  # BC is more than 0.15 off in 3 of its 6 columns: not most
     table["BC", "mediocre"]["best"]["setting_1"] = (0.0, 0.0)  # now 4 of 6
     assert reproduce.fidelity(table, paper)["far_rows"] == ["BC"]
+    for key, entry in table.items():  # last policies at the paper's values: all within, none far
+        entry["last"] = {s: (paper[key[0]][3 * reproduce.DATASETS.index(key[1]) + i][0], 0.0)
+                         for i, s in enumerate(reproduce.SETTINGS)} if key[0] in paper else {}
+    last = reproduce.fidelity(table, paper, "last")
+    assert (last["cells"], last["within_0.10"], last["far_rows"]) == (12, 12, [])
+    assert last["mean_absolute_deviation"] == 0.0 and last["orderings"] == 1.0
 
 
 def test_a_failed_job_still_writes_the_table_then_exits_1(tmp_path, monkeypatch, capsys):
