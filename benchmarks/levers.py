@@ -58,7 +58,7 @@ class Args:
     """folder of the runs (runs/) and of levers.md (default: results/levers/LEVER)"""
     data_dir: str = "."
     """where optimal.npz and mediocre.npz are (python collect_data.py --quality Q makes them)"""
-    stage1_runs: str = "results/rerun/runs"
+    stage1_runs: str = "results/runs"
     """tau: the runs folder of the stage 1 w init runs refined (NAME-mediocre-sSEED/checkpoint.pt
     and results.json each; the default holds seeds 0-2 of Table 1's, at 10000 iterations)"""
     stage1_name: str = "stage1_init"
