@@ -481,6 +481,13 @@ def mean_se(values) -> tuple[float, float]:
     return float(values.mean()), float(se)
 
 
+def cell(mean: float, se: float, seeds: int, signed: bool = False) -> str:
+    """A mean over seeds as a table cell: the mean +- its standard error, the mean alone for one
+    seed (one value has no standard error)."""
+    value = f"{mean:+.3f}" if signed else f"{mean:.3f}"
+    return value if seeds < 2 else f"{value} +- {se:.3f}"
+
+
 def aggregate(runs_dir: str, protocol: str = PROTOCOLS[0], names: dict | None = None,
               datasets: tuple = DATASETS, seeds: int | None = None) -> dict:
     """{(row, dataset): {"best"|"last": {setting: (mean, se)}, "seeds": n, "wall_time_s": the
@@ -591,9 +598,10 @@ def budget_section(table, protocol: str = PROTOCOLS[0]) -> list[str]:
             points = [mean_se([p["setting_1"] for curve in entry["curves"] for p in curve
                                if p["iteration"] == i]) for i in last_two]
             rises = [budget_rises(entry["curves"])[c] for c in BUDGET_CANDIDATES[:-1]]
-            lines.append(f"| {row} | {dataset} | {len(entry['curves'])} | {n} | " + " | ".join(
-                f"{i}: {m:.3f} +- {se:.3f}" for i, (m, se) in zip(last_two, points)) + " | "
-                + " / ".join(f"{m:+.3f} +- {se:.3f}" for m, se in rises) + " |\n")
+            seeds = len(entry["curves"])
+            lines.append(f"| {row} | {dataset} | {seeds} | {n} | " + " | ".join(
+                f"{i}: {cell(m, se, seeds)}" for i, (m, se) in zip(last_two, points)) + " | "
+                + " / ".join(cell(m, se, seeds, signed=True) for m, se in rises) + " |\n")
     if not lines:
         return []
     return [f"\n## Budgets ({protocol}, setting 1)\n\nEach row's budget N: the smallest of "
@@ -654,8 +662,7 @@ def protocol_section(table, paper, protocol: str, rows: tuple = tuple(ROWS)) -> 
             for d, dataset in enumerate(DATASETS):
                 for s, setting in enumerate(SETTINGS):
                     ours = table.get((row, dataset))
-                    mine = (f"{ours[kind][setting][0]:.3f} +- {ours[kind][setting][1]:.3f}"
-                            if ours else "-")
+                    mine = cell(*ours[kind][setting], ours["seeds"]) if ours else "-"
                     if kind == "best" and paper and row in paper:
                         pm, ps = paper[row][3 * d + s]
                         mine += f" [{pm:.3f} +- {ps:.3f}]"
@@ -739,8 +746,8 @@ def option_recovery_section(table, rows: tuple = tuple(ROWS)) -> list[str]:
                 (labelled, labelled_se), (relabelled, relabelled_se) = (
                     mean_se([run[k] for run in runs]) for k in (0, 1))
                 identity = sum(list(run[2]) == sorted(run[2]) for run in runs)
-                lines.append(f"| {row} | {dataset} | {labelled:.3f} +- {labelled_se:.3f} | "
-                             f"{relabelled:.3f} +- {relabelled_se:.3f} | "
+                lines.append(f"| {row} | {dataset} | {cell(labelled, labelled_se, len(runs))} | "
+                             f"{cell(relabelled, relabelled_se, len(runs))} | "
                              f"{identity}/{len(runs)} |\n")
     if not lines:
         return []
@@ -877,7 +884,7 @@ def ladder_section(table, protocol: str, rows: tuple, success: dict) -> list[str
         cells = ["-" if rate is None else f"{rate:.3f}"]
         for row in rows:
             entry = table.get((row, dataset))
-            cells += [f"{entry['best'][s][0]:.3f} +- {entry['best'][s][1]:.3f}" if entry else "-"
+            cells += [cell(*entry["best"][s], entry["seeds"]) if entry else "-"
                       for s in LADDER_SETTINGS]
         text.append(f"| {dataset} | {' | '.join(cells)} |\n")
     return text

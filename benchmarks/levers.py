@@ -107,10 +107,7 @@ def finished(args: Args) -> dict:
 
 def cell(values) -> str:
     """Mean +- standard error; the value alone for one seed (it has no standard error)."""
-    if not values:
-        return "-"
-    mean, se = reproduce.mean_se(values)
-    return f"{mean:.3f}" if len(values) == 1 else f"{mean:.3f} +- {se:.3f}"
+    return reproduce.cell(*reproduce.mean_se(values), len(values)) if values else "-"
 
 
 def alpha_report(args: Args, runs: dict) -> list[str]:

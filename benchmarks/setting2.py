@@ -141,9 +141,11 @@ def report(args: Args, record: dict) -> str:
             (b, bse), (a, ase) = (t[row, dataset]["best"]["setting_2"] for t in (table, after))
             change, se = reproduce.mean_se([record[name]["after"]["setting_2"]
                                             - record[name]["before"]["setting_2"] for name in names])
-            cells += [f"{b:.3f} +- {bse:.3f}",
-                      f"{a:.3f} +- {ase:.3f} [{paper[row][3 * d + 1][0]:.3f}]",
-                      f"{change:+.3f} +- {se:.3f}{' *' if abs(change) > 2 * se > 0 else ''}"]
+            seeds = table[row, dataset]["seeds"]
+            cells += [reproduce.cell(b, bse, seeds),
+                      f"{reproduce.cell(a, ase, seeds)} [{paper[row][3 * d + 1][0]:.3f}]",
+                      reproduce.cell(change, se, len(names), signed=True)
+                      + (" *" if abs(change) > 2 * se > 0 else "")]
         lines.append(f"| {row} | {' | '.join(cells)} |\n")
     lines.append("\n| fidelity (48 cells, best policies' means) | before | after |\n"
                  "|---|---|---|\n")

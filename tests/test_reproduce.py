@@ -107,6 +107,18 @@ def _fake_run(runs, name, dataset, seed, best, last, iteration=10, **extra):
               open(folder / "results.json", "w"))
 
 
+def test_a_cell_of_one_seed_shows_the_mean_alone(tmp_path):
+    assert reproduce.cell(0.5, 0.0, 1) == "0.500"
+    assert reproduce.cell(0.05, 0.0, 1, signed=True) == "+0.050"
+    assert reproduce.cell(0.5, 0.0123, 3) == "0.500 +- 0.012"
+    assert reproduce.cell(-0.25, 0.05, 2, signed=True) == "-0.250 +- 0.050"
+    runs = tmp_path / "runs"
+    _fake_run(runs, "bc", "optimal", 0, [0.5, 0.4, 0.3], [0.2, 0.1, 0.0])
+    text = "".join(reproduce.protocol_section(reproduce.aggregate(str(runs)), None, "sampled"))
+    assert "| BC | 0.500 | 0.400 | 0.300 | - | - | - |" in text
+    assert "| BC | 0.200 | 0.100 | 0.000 | - | - | - |" in text  # the last policies
+
+
 def test_table_and_verdicts_are_computed_from_the_runs(tmp_path):
     runs = tmp_path / "runs"
     for seed, (a, b) in enumerate([(0.9, 0.2), (0.8, 0.3)]):

@@ -49,8 +49,8 @@ def test_the_best_policy_is_re_evaluated_on_the_papers_setting_2(earlier_run, mo
         checkpoints.load_policy(path), episodes, reset_seed, "sampled")["success_rate"]
     report = (results / "setting2" / "setting2.md").read_text()
     change = entry["after"]["setting_2"] - best["setting_2"]
-    assert (f"| BC | {best['setting_2']:.3f} +- 0.000 | {entry['after']['setting_2']:.3f} +- 0.000 "
-            f"[0.614] | {change:+.3f} +- 0.000 | - | - | - |") in report
+    assert (f"| BC | {best['setting_2']:.3f} | {entry['after']['setting_2']:.3f} [0.614] | "
+            f"{change:+.3f} | - | - | - |") in report  # one seed: no standard error
     assert "gives the recorded figure in 1" in report
     capsys.readouterr()
 
