@@ -131,7 +131,7 @@ def alpha_report(args: Args, runs: dict) -> list[str]:
                            if value != 0.0)
         lines.append(f"\nBC (`{args.bc_runs}`, {bc['seeds']} seeds of "
                      f"{bc['curves'][0][-1]['iteration']} iterations), best policies, setting 1: "
-                     f"{bc['best']['setting_1'][0]:.3f} +- {bc['best']['setting_1'][1]:.3f}. "
+                     f"{reproduce.cell(*bc['best']['setting_1'], bc['seeds'])}. "
                      f"The gap to BC, split: BC minus alpha 0 (the deterministic actor's "
                      f"ceiling) {bc['best']['setting_1'][0] - mean[0.0]:+.3f}; alpha 0 minus "
                      f"each alpha (the Q term): {q_term}.\n")
