@@ -111,11 +111,11 @@ PRESETS["ladder"] = (3, *PRESETS["paper"][1:])  # the LADDER datasets, as the pa
 # the iterations of the rows whose budget `budget_rule` chose on the curves preset's runs, where it
 # is not the paper preset's (docs/results.md, "Budgets: the learning curves"); the paper and ladder
 # presets run them, --budgets overrides them
-CHOSEN_BUDGETS = {"td3_bc": 20000, "horible_vrn": 20000, "iql": 40000}
+CHOSEN_BUDGETS = {"bc_vrn": 20000, "td3_bc": 20000, "horible_vrn": 20000, "iql": 40000}
 # what each preset costs on a 2-core CPU, two jobs at a time (docs/benchmarks.md)
 PRESET_TIMES = {"quick": "10-30 min, datasets collected included",
                 "paper": "about 24 h (40.7 h of job time before the IQL row, whose 20 runs add "
-                         "about 5 h, and stage 2 at 20000 iterations, about 2.6 h more)",
+                         "about 5 h, and BC VRN and stage 2 at 20000 iterations, about 5 h more)",
                 "smoke": "minutes, most of them collecting the datasets (a check that everything "
                          "runs)",
                 "curves": "several days (4 times the paper preset's iterations, 3 seeds)",
@@ -133,9 +133,9 @@ class Args:
                       cli.unset("{quick,paper,smoke,curves,ladder}")] = None
     """quick: 1 seed, short runs (1000 iterations flat, 750 hierarchical), one evaluation at the end
     with 5 episodes per layout (10-30 min on 2 cores); paper: 10 seeds, 10000 iterations per row
-    (the paper's N_iter for BC, BC VRN, HHIM and stage 1; the paper gives none for stage 2 and
-    HBCQ), TD3+BC and stage 2 (HORIBLe-VRN) 20000 and IQL 40000 (their curves' budgets,
-    CHOSEN_BUDGETS), and 2500 for the HHIM initialisation of stage 1 w init (about 24 h); smoke:
+    (the paper's N_iter for BC, BC VRN, HHIM and stage 1; the paper gives none for TD3+BC,
+    stage 2 and HBCQ) but the budgets their curves chose (CHOSEN_BUDGETS): BC VRN, TD3+BC and
+    stage 2 (HORIBLe-VRN) 20000, IQL 40000; and 2500 for the HHIM initialisation of stage 1 w init (about 24 h); smoke:
     4 iterations (a check that everything runs, used by the tests); curves: 3 seeds, 40000
     iterations, an evaluation every 5000, the learning curves that choose each row's budget
     (budget_rule); ladder: the data-quality ladder, 3 seeds of the paper preset's runs of BC VRN,
