@@ -135,16 +135,16 @@ class Args:
                       cli.unset("{quick,paper,smoke,curves,ladder}")] = None
     """quick: 1 seed, short runs (1000 iterations flat, 750 hierarchical), one evaluation at the end
     with 5 episodes per layout (10-30 min on 2 cores); paper: 10 seeds, 10000 iterations per row
-    (the paper's N_iter for BC, BC VRN, HHIM and stage 1; the paper gives none for TD3+BC,
-    stage 2 and HBCQ) but the budgets their curves chose (CHOSEN_BUDGETS): BC VRN, TD3+BC and
-    stage 2 (HORIBLe-VRN) 20000, HHIM and IQL 40000; and 2500 for the HHIM initialisation of
-    stage 1 w init (about 28 h); smoke: 4 iterations (a check that everything runs, used by the
-    tests); curves: 3 seeds, 40000 iterations, an evaluation every 5000, the learning curves
-    that choose each row's budget (budget_rule); ladder: the data-quality ladder, 3 seeds of the paper preset's runs of BC VRN,
-    stage 1 w init, HORIBLe-VRN, HBCQ and IQL on every LADDER dataset (about 9 h), reported in
+    (the paper's N_iter for BC, BC VRN, HHIM and stage 1; the paper gives none for TD3+BC, stage 2
+    and HBCQ) but the budgets their curves chose (CHOSEN_BUDGETS): BC VRN, TD3+BC and stage 2
+    (HORIBLe-VRN) 20000, HHIM and IQL 40000; and 2500 for the HHIM initialisation of stage 1 w init
+    (about 28 h); smoke: 4 iterations (a check that everything runs, used by the tests); curves: 3
+    seeds, 40000 iterations, an evaluation every 5000, the learning curves that choose each row's
+    budget (budget_rule); ladder: the data-quality ladder, 3 seeds of the paper preset's runs of BC
+    VRN, stage 1 w init, HORIBLe-VRN, HBCQ and IQL on every LADDER dataset (about 9 h), reported in
     ladder.md and ladder.png, in Table 1's folder: its runs on optimal and mediocre are Table 1's
-    seeds 0-2. Required unless --table-only (which then reads the paper preset's
-    folder): without it, the presets are listed"""
+    seeds 0-2. Required unless --table-only (which then reads the paper preset's folder): without
+    it, the presets are listed"""
     seeds: Annotated[int | None, cli.unset("INT")] = None
     """override the preset's number of seeds"""
     world: worlds.WorldName = worlds.DEFAULT_WORLD
