@@ -24,7 +24,7 @@ instead of table1.md.
 
     python reproduce.py                           # lists the presets with their times, runs none
     python reproduce.py --preset quick            # all rows, 1 seed, short runs (10-30 min, 2 cores)
-    python reproduce.py --preset paper            # 10 seeds, Table 1's iterations (about 28 h)
+    python reproduce.py --preset paper            # 10 seeds, Table 1's iterations (about 31 h)
     python reproduce.py --preset curves           # 3 seeds to 40000: the curves that choose budgets
     python reproduce.py --preset curves --refine-from 20000   # stage 2 and HBCQ refine that run
     python reproduce.py --preset paper --budgets td3_bc 40000 # a row's own iterations
@@ -111,13 +111,13 @@ PRESETS["ladder"] = (3, *PRESETS["paper"][1:])  # the LADDER datasets, as the pa
 # the iterations of the rows whose budget `budget_rule` chose on the curves preset's runs, where it
 # is not the paper preset's (docs/results.md, "Budgets: the learning curves"); the paper and ladder
 # presets run them, --budgets overrides them
-CHOSEN_BUDGETS = {"bc_vrn": 20000, "td3_bc": 20000, "hhim": 40000, "horible_vrn": 20000,
-                  "iql": 40000}
+CHOSEN_BUDGETS = {"bc_vrn": 20000, "td3_bc": 20000, "hhim": 40000, "stage1": 40000,
+                  "horible_vrn": 20000, "iql": 40000}
 # what each preset costs on a 2-core CPU, two jobs at a time (docs/benchmarks.md)
 PRESET_TIMES = {"quick": "10-30 min, datasets collected included",
-                "paper": "about 28 h (40.7 h of job time before the IQL row, whose 20 runs add "
-                         "about 5 h, BC VRN and stage 2 at 20000 iterations, about 5 h more, and "
-                         "HHIM at 40000, about 5 h more)",
+                "paper": "about 31 h (40.7 h of job time before the IQL row, whose 20 runs add "
+                         "about 5 h, BC VRN and stage 2 at 20000 iterations, about 5 h more, "
+                         "HHIM at 40000, about 5 h more, and stage 1 at 40000, about 3 h more)",
                 "smoke": "minutes, most of them collecting the datasets (a check that everything "
                          "runs)",
                 "curves": "several days (4 times the paper preset's iterations, 3 seeds)",
@@ -137,14 +137,14 @@ class Args:
     with 5 episodes per layout (10-30 min on 2 cores); paper: 10 seeds, 10000 iterations per row
     (the paper's N_iter for BC, BC VRN, HHIM and stage 1; the paper gives none for TD3+BC, stage 2
     and HBCQ) but the budgets their curves chose (CHOSEN_BUDGETS): BC VRN, TD3+BC and stage 2
-    (HORIBLe-VRN) 20000, HHIM and IQL 40000; and 2500 for the HHIM initialisation of stage 1 w init
-    (about 28 h); smoke: 4 iterations (a check that everything runs, used by the tests); curves: 3
-    seeds, 40000 iterations, an evaluation every 5000, the learning curves that choose each row's
-    budget (budget_rule); ladder: the data-quality ladder, 3 seeds of the paper preset's runs of BC
-    VRN, stage 1 w init, HORIBLe-VRN, HBCQ and IQL on every LADDER dataset (about 9 h), reported in
-    ladder.md and ladder.png, in Table 1's folder: its runs on optimal and mediocre are Table 1's
-    seeds 0-2. Required unless --table-only (which then reads the paper preset's folder): without
-    it, the presets are listed"""
+    (HORIBLe-VRN) 20000, HHIM, stage 1 and IQL 40000; and 2500 for the HHIM initialisation of stage
+    1 w init (about 31 h); smoke: 4 iterations (a check that everything runs, used by the tests);
+    curves: 3 seeds, 40000 iterations, an evaluation every 5000, the learning curves that choose
+    each row's budget (budget_rule); ladder: the data-quality ladder, 3 seeds of the paper preset's
+    runs of BC VRN, stage 1 w init, HORIBLe-VRN, HBCQ and IQL on every LADDER dataset (about 9 h),
+    reported in ladder.md and ladder.png, in Table 1's folder: its runs on optimal and mediocre are
+    Table 1's seeds 0-2. Required unless --table-only (which then reads the paper preset's folder):
+    without it, the presets are listed"""
     seeds: Annotated[int | None, cli.unset("INT")] = None
     """override the preset's number of seeds"""
     world: worlds.WorldName = worlds.DEFAULT_WORLD

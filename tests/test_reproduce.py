@@ -487,9 +487,9 @@ def test_the_paper_preset_runs_the_chosen_budgets_and_budgets_overrides_them():
                 for job in reproduce.build_jobs(args) if not job.name.startswith("data-")}
     paper = iterations(reproduce.Args(preset="paper", seeds=1, results="R", data_dir="D"))
     assert reproduce.CHOSEN_BUDGETS == {"bc_vrn": 20000, "td3_bc": 20000, "hhim": 40000,
-                                        "horible_vrn": 20000, "iql": 40000}
+                                        "stage1": 40000, "horible_vrn": 20000, "iql": 40000}
     assert paper["bc_vrn"] == paper["td3_bc"] == ("20000", "5000")
-    assert paper["iql"] == paper["hhim"] == ("40000", "10000")
+    assert paper["iql"] == paper["hhim"] == paper["stage1"] == ("40000", "10000")
     assert paper["horible_vrn"] == ("20000", "5000")  # stage 2 refines stage 1 w init at 10000
     assert paper["bc"] == paper["hbcq"] == paper["stage1_init"] == ("10000", "2500")
     assert paper["hhim_init"] == ("2500", "625")
