@@ -24,7 +24,7 @@ instead of table1.md.
 
     python reproduce.py                           # lists the presets with their times, runs none
     python reproduce.py --preset quick            # all rows, 1 seed, short runs (10-30 min, 2 cores)
-    python reproduce.py --preset paper            # 10 seeds, Table 1's iterations (about 31 h)
+    python reproduce.py --preset paper            # 10 seeds, Table 1's iterations (about 26 h)
     python reproduce.py --preset curves           # 3 seeds to 40000: the curves that choose budgets
     python reproduce.py --preset curves --refine-from 20000   # stage 2 and HBCQ refine that run
     python reproduce.py --preset paper --budgets td3_bc 40000 # a row's own iterations
@@ -115,9 +115,7 @@ CHOSEN_BUDGETS = {"bc_vrn": 20000, "td3_bc": 20000, "hhim": 40000, "stage1": 400
                   "horible_vrn": 20000, "iql": 40000}
 # what each preset costs on a 2-core CPU, two jobs at a time (docs/benchmarks.md)
 PRESET_TIMES = {"quick": "10-30 min, datasets collected included",
-                "paper": "about 31 h (40.7 h of job time before the IQL row, whose 20 runs add "
-                         "about 5 h, BC VRN and stage 2 at 20000 iterations, about 5 h more, "
-                         "HHIM at 40000, about 5 h more, and stage 1 at 40000, about 3 h more)",
+                "paper": "about 26 h (50.5 h of job time, the sum in table1.md's header)",
                 "smoke": "minutes, most of them collecting the datasets (a check that everything "
                          "runs)",
                 "curves": "several days (4 times the paper preset's iterations, 3 seeds)",
@@ -138,7 +136,7 @@ class Args:
     (the paper's N_iter for BC, BC VRN, HHIM and stage 1; the paper gives none for TD3+BC, stage 2
     and HBCQ) but the budgets their curves chose (CHOSEN_BUDGETS): BC VRN, TD3+BC and stage 2
     (HORIBLe-VRN) 20000, HHIM, stage 1 and IQL 40000; and 2500 for the HHIM initialisation of stage
-    1 w init (about 31 h); smoke: 4 iterations (a check that everything runs, used by the tests);
+    1 w init (about 26 h); smoke: 4 iterations (a check that everything runs, used by the tests);
     curves: 3 seeds, 40000 iterations, an evaluation every 5000, the learning curves that choose
     each row's budget (budget_rule); ladder: the data-quality ladder, 3 seeds of the paper preset's
     runs of BC VRN, stage 1 w init, HORIBLe-VRN, HBCQ and IQL on every LADDER dataset (about 9 h),
