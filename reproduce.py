@@ -23,14 +23,14 @@ and writes ladder.md and ladder.png (best policies against each dataset's own su
 instead of table1.md.
 
     python reproduce.py                           # lists the presets with their times, runs none
-    python reproduce.py --preset quick            # all rows, 1 seed, short runs (10-30 min, 2 cores)
-    python reproduce.py --preset paper            # 10 seeds, Table 1's iterations (about 26 h)
+    python reproduce.py --preset quick            # all rows, 1 seed, short runs
+    python reproduce.py --preset paper            # 10 seeds, Table 1's iterations
     python reproduce.py --preset curves           # 3 seeds to 40000: the curves that choose budgets
     python reproduce.py --preset curves --refine-from 20000   # stage 2 and HBCQ refine that run
     python reproduce.py --preset paper --budgets td3_bc 40000 # a row's own iterations
     python reproduce.py --table-only              # rebuild the tables and plots from finished runs
     python reproduce.py --world pointmaze-large --preset quick --seeds 3   # the PointMaze table
-    python reproduce.py --preset ladder           # 5 rows, 6 datasets, 3 seeds (about 9 h)
+    python reproduce.py --preset ladder           # 5 rows, 6 datasets, 3 seeds
 """
 
 from __future__ import annotations
@@ -132,17 +132,16 @@ class Args:
     preset: Annotated[Literal["quick", "paper", "smoke", "curves", "ladder"] | None,
                       cli.unset("{quick,paper,smoke,curves,ladder}")] = None
     """quick: 1 seed, short runs (1000 iterations flat, 750 hierarchical), one evaluation at the end
-    with 5 episodes per layout (10-30 min on 2 cores); paper: 10 seeds, 10000 iterations per row
-    (the paper's N_iter for BC, BC VRN, HHIM and stage 1; the paper gives none for TD3+BC, stage 2
-    and HBCQ) but the budgets their curves chose (CHOSEN_BUDGETS): BC VRN, TD3+BC and stage 2
-    (HORIBLe-VRN) 20000, HHIM, stage 1 and IQL 40000; and 2500 for the HHIM initialisation of stage
-    1 w init (about 26 h); smoke: 4 iterations (a check that everything runs, used by the tests);
-    curves: 3 seeds, 40000 iterations, an evaluation every 5000, the learning curves that choose
-    each row's budget (budget_rule); ladder: the data-quality ladder, 3 seeds of the paper preset's
-    runs of BC VRN, stage 1 w init, HORIBLe-VRN, HBCQ and IQL on every LADDER dataset (about 9 h),
-    reported in ladder.md and ladder.png, in Table 1's folder: its runs on optimal and mediocre are
-    Table 1's seeds 0-2. Required unless --table-only (which then reads the paper preset's folder):
-    without it, the presets are listed"""
+    with 5 episodes per layout; paper: 10 seeds, 10000 iterations per row (the paper's N_iter for
+    BC, BC VRN, HHIM and stage 1; the paper gives none for TD3+BC, stage 2 and HBCQ) but the
+    budgets that the rows' curves chose, and 2500 for the HHIM initialisation of stage 1 w init;
+    smoke: 4 iterations (a check that everything runs, used by the tests); curves: 3 seeds, 40000
+    iterations, an evaluation every 5000, the learning curves that choose each row's budget
+    (budget_rule); ladder: the data-quality ladder, 3 seeds of the paper preset's runs of BC VRN,
+    stage 1 w init, HORIBLe-VRN, HBCQ and IQL on every LADDER dataset, reported in ladder.md and
+    ladder.png, in Table 1's folder: its runs on optimal and mediocre are Table 1's seeds 0-2.
+    Required unless --table-only (which then reads the paper preset's folder): without it, the
+    presets are listed with their budgets and times"""
     seeds: Annotated[int | None, cli.unset("INT")] = None
     """override the preset's number of seeds"""
     world: worlds.WorldName = worlds.DEFAULT_WORLD
