@@ -119,10 +119,9 @@ PRESET_TIMES = {"quick": "10-30 min, datasets collected included",
                 "smoke": "minutes, most of them collecting the datasets (a check that everything "
                          "runs)",
                 "curves": "several days (4 times the paper preset's iterations, 3 seeds)",
-                "ladder": "about 9 h, 17 h of job time beside Table 1's finished runs, whose "
-                          "optimal and mediocre seeds 0-2 it shares (an estimate: 4 datasets x 3 "
-                          "seeds x 85 min, the 10-seed table's mean job times and IQL's curve "
-                          "runs); about 13 h without them"}
+                "ladder": "about 6 h (11.5 h of job time on its four own datasets, the sum of "
+                          "its runs' wall times) beside Table 1's finished runs, whose optimal "
+                          "and mediocre seeds 0-2 it shares; about 9 h without them"}
 
 
 @dataclass
